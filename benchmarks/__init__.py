@@ -1,0 +1,1 @@
+"""Benchmarks run by ``clutch-ilc bench``: solver timing, simulator and estimator speed."""

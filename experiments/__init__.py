@@ -1,0 +1,1 @@
+"""Experiments: learning campaigns, sweeps, valve tests, the ``clutch-ilc`` CLI."""

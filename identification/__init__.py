@@ -1,0 +1,1 @@
+"""Identification: output-error models, the batch recursive OE estimator, valve hysteresis."""

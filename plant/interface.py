@@ -1,0 +1,193 @@
+"""The bench interface: what a controller may see of a wet-clutch test bench.
+
+This is the one module of :mod:`plant` that :mod:`ilc` and :mod:`identification` import.
+A bench, simulated or real, implements :class:`Bench`; one engagement returns an
+:class:`Engagement` whose ``measurement`` holds only what a production transmission
+measures (valve current, line pressure, shaft speeds, oil temperature) and whose
+``truth`` holds what only a simulator knows (piston position, torque, true pressure).
+Controllers must read ``measurement`` only.
+
+Conventions
+-----------
+* Time in seconds, on one uniform grid ``t`` with step ``Bench.sample_time`` (1 kHz for
+  the simulated bench), starting at 0 when the command starts.
+* Pressure in bar (gauge), current in A, speeds in rad/s, temperature in deg C,
+  position in m, torque in N m. Names carry the unit.
+* Normalised slip ``s = (w_in - w_out) / w_in``: 1 with the output at rest, 0 when
+  synchronised.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Protocol, runtime_checkable
+
+import numpy as np
+
+COMMAND_KINDS = ("current", "pressure")
+
+
+@dataclass(frozen=True)
+class Measurement:
+    """Sensor signals of one engagement, as a transmission control unit sees them.
+
+    Attributes
+    ----------
+    t : ndarray
+        Sample times, s.
+    current_a : ndarray
+        Valve solenoid current, A (the current driver's feedback).
+    pressure_bar : ndarray
+        Clutch line pressure from the pressure sensor (noise, quantisation), bar.
+    speed_in_rad_s, speed_out_rad_s : ndarray
+        Input (drum) and output (hub) shaft speeds from incremental encoders, rad/s.
+    temperature_c : ndarray
+        Oil temperature, deg C.
+    """
+
+    t: np.ndarray
+    current_a: np.ndarray
+    pressure_bar: np.ndarray
+    speed_in_rad_s: np.ndarray
+    speed_out_rad_s: np.ndarray
+    temperature_c: np.ndarray
+
+    @property
+    def sample_time_s(self) -> float:
+        """Sample time of the measurement, s."""
+        return float(self.t[1] - self.t[0]) if self.t.size > 1 else float("nan")
+
+    @property
+    def slip(self) -> np.ndarray:
+        """Measured normalised slip ``(w_in - w_out) / w_in`` (dimensionless)."""
+        return normalized_slip(self.speed_in_rad_s, self.speed_out_rad_s)
+
+
+@dataclass(frozen=True)
+class Truth:
+    """Signals only a simulator knows; for evaluation and plots, never for control.
+
+    Attributes
+    ----------
+    t : ndarray
+        Sample times, s (the same grid as the measurement).
+    pressure_bar : ndarray
+        True line pressure at the sensor location (no noise), bar.
+    chamber_pressure_bar : ndarray
+        True pressure in the clutch piston chamber, bar.
+    piston_position_m : ndarray
+        Piston stroke from its rest stop, m.
+    torque_nm : ndarray
+        Torque transmitted by the clutch to the output shaft (drag or friction), N m.
+    slip : ndarray
+        True normalised slip.
+    speed_out_rad_s : ndarray
+        True output shaft speed, rad/s.
+    accel_out_rad_s2 : ndarray
+        True output shaft angular acceleration, rad/s^2.
+    normal_force_n : ndarray
+        Normal force on the friction plates, N (0 before contact).
+    contact_time_s : float
+        Time the piston first touches the plates, s (NaN if it never does).
+    lockup_time_s : float
+        Time the clutch first sticks (slip becomes zero), s (NaN if it never does).
+    """
+
+    t: np.ndarray
+    pressure_bar: np.ndarray
+    chamber_pressure_bar: np.ndarray
+    piston_position_m: np.ndarray
+    torque_nm: np.ndarray
+    slip: np.ndarray
+    speed_out_rad_s: np.ndarray
+    accel_out_rad_s2: np.ndarray
+    normal_force_n: np.ndarray
+    contact_time_s: float
+    lockup_time_s: float
+
+
+@dataclass(frozen=True)
+class Engagement:
+    """One engagement: the command sent, what the sensors saw, and the ground truth.
+
+    Attributes
+    ----------
+    command : ndarray
+        The command signal as sent, in A (``kind="current"``) or bar (``kind="pressure"``).
+    command_sample_time_s : float
+        Sample time of ``command`` (zero-order hold), s.
+    kind : str
+        ``"current"`` or ``"pressure"``.
+    measurement : Measurement
+        What the sensors saw. The only part a controller may use.
+    truth : Truth
+        Simulator ground truth, ``None`` on a real bench.
+    info : dict
+        Bench metadata (configuration summary, seed); never used for control.
+    """
+
+    command: np.ndarray
+    command_sample_time_s: float
+    kind: str
+    measurement: Measurement
+    truth: Truth | None = None
+    info: dict = field(default_factory=dict)
+
+
+@runtime_checkable
+class Bench(Protocol):
+    """What the controller needs of a test bench, simulated or real."""
+
+    sample_time: float
+    """Sample time of the measurement, s."""
+
+    def engage(
+        self, command: np.ndarray, command_sample_time: float, *, kind: str
+    ) -> Engagement:
+        """Run one engagement from the disengaged state with the given command.
+
+        Parameters
+        ----------
+        command : array_like
+            Command samples, held constant over ``command_sample_time`` each: valve
+            current in A for ``kind="current"``, clutch pressure target in bar for
+            ``kind="pressure"`` (then the bench's inner pressure loop makes the current).
+        command_sample_time : float
+            Sample time of the command, s.
+        kind : {"current", "pressure"}
+            What the command is.
+        """
+        ...
+
+
+@runtime_checkable
+class PressureLoop(Protocol):
+    """An inner pressure controller that runs at the bench's sensor rate.
+
+    On a real transmission it runs on the TCU at 1 kHz, below the bench interface; the
+    simulated bench takes it as ``make_bench(..., pressure_loop=loop)``.
+    """
+
+    def reset(self) -> None:
+        """Forget all internal state (integrators, extremum memory) before an engagement."""
+        ...
+
+    def step(self, target_bar: float, measured_bar: float, dt_s: float) -> float:
+        """One control step: pressure target and measurement in bar, returns current in A."""
+        ...
+
+
+def normalized_slip(speed_in_rad_s: np.ndarray, speed_out_rad_s: np.ndarray) -> np.ndarray:
+    """Normalised slip ``(w_in - w_out) / w_in``.
+
+    Parameters
+    ----------
+    speed_in_rad_s, speed_out_rad_s : array_like
+        Input and output shaft speeds, rad/s. Where the input speed is not positive the
+        slip is undefined and NaN is returned.
+    """
+    w_in = np.asarray(speed_in_rad_s, dtype=float)
+    w_out = np.asarray(speed_out_rad_s, dtype=float)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        s = (w_in - w_out) / w_in
+    return np.where(w_in > 0, s, np.nan)
