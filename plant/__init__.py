@@ -24,3 +24,8 @@ __all__ = [
     "Truth",
     "normalized_slip",
 ]
+
+from plant.bench import SimulatedBench, make_bench  # noqa: E402
+from plant.config import BenchConfig, parameter_table  # noqa: E402
+
+__all__ += ["BenchConfig", "SimulatedBench", "make_bench", "parameter_table"]

@@ -1,0 +1,222 @@
+"""The simulated wet-clutch test bench: :class:`SimulatedBench` and :func:`make_bench`.
+
+The bench turns a command (valve current, or a pressure target for an inner pressure loop)
+into an :class:`~plant.interface.Engagement`: sensor signals at 1 kHz and the simulator's
+ground truth. Physics: :mod:`plant.kernel`; parameters: :class:`~plant.config.BenchConfig`.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+
+import numpy as np
+
+from plant import kernel as K
+from plant.config import BenchConfig
+from plant.interface import COMMAND_KINDS, Engagement, Measurement, PressureLoop, Truth
+from plant.physics import kernel_parameters
+
+log = logging.getLogger("plant")
+
+PRESSURE_COMMAND_MAX_BAR = 20.0
+"""Largest pressure command accepted with ``kind="pressure"`` (the clutch range), bar."""
+
+PRESSURE_SENSOR_RANGE_BAR = (0.0, 25.0)
+"""Measuring range of the pressure transducer, bar."""
+
+
+class SimulatedBench:
+    """A physics-based wet-clutch test bench implementing :class:`plant.interface.Bench`.
+
+    Parameters
+    ----------
+    config : BenchConfig
+        Plant parameters (SI inside).
+    pressure_loop : PressureLoop, optional
+        Inner pressure controller run at every sensor sample for ``kind="pressure"``.
+    seed : int
+        Seed of the sensor noise. Each engagement draws fresh noise from the bench's
+        generator, so a new bench with the same seed and the same commands reproduces the
+        same traces exactly.
+
+    Notes
+    -----
+    Every engagement starts from the disengaged state: no pressure, piston on its stop,
+    output shaft at rest, input shaft at ``config.input_speed_rad_s``.
+    """
+
+    def __init__(self, config: BenchConfig, *, pressure_loop: PressureLoop | None = None,
+                 seed: int = 0) -> None:
+        if not isinstance(config, BenchConfig):
+            raise ValueError(f"config must be a BenchConfig, got {type(config).__name__}")
+        if pressure_loop is not None and not isinstance(pressure_loop, PressureLoop):
+            raise ValueError("pressure_loop must have reset() and step(target_bar, "
+                             "measured_bar, dt_s) -> current_a")
+        self.config = config
+        self.sample_time = config.sample_time_s
+        self.pressure_loop = pressure_loop
+        self.seed = seed
+        self._rng = np.random.default_rng(seed)
+        self._params = kernel_parameters(config)
+        self._mux = np.asarray(config.friction_mu_slip_speed_rad_s, dtype=float)
+        self._muy = np.asarray(config.friction_mu, dtype=float)
+
+    # ------------------------------------------------------------------------------
+    def engage(self, command: np.ndarray, command_sample_time: float, *,
+               kind: str = "current") -> Engagement:
+        """Run one engagement from the disengaged state (see :class:`~plant.interface.Bench`).
+
+        Parameters
+        ----------
+        command : array_like
+            Valve current in A (``kind="current"``, within 0..valve_current_max_a) or
+            clutch pressure target in bar (``kind="pressure"``, within 0..20 bar), one
+            value per ``command_sample_time`` (zero-order hold). The engagement lasts
+            ``len(command) * command_sample_time``.
+        command_sample_time : float
+            Sample time of the command, s; at least the bench's sample time.
+        kind : {"current", "pressure"}
+
+        Raises
+        ------
+        ValueError
+            For an unknown ``kind``, a NaN or out-of-range command, a bad sample time, or
+            ``kind="pressure"`` without a pressure loop.
+        """
+        cmd, n = self._check_command(command, command_sample_time, kind)
+        ts = self.sample_time
+        idx = np.minimum((np.arange(n) * ts / command_sample_time + 1e-9).astype(int),
+                         cmd.size - 1)
+        target = cmd[idx]
+        state = K.initial_state(self._params)
+        out = np.empty((n, K.N_OUT))
+        rng = self._rng
+        p_noise = rng.standard_normal(n) * self.config.pressure_noise_bar
+        n_sub = self.config.substeps_per_sample
+        if kind == "current":
+            K.run(state, self._params, self._mux, self._muy, target, n_sub, out)
+            p_meas = self._pressure_sensor(out[:, K.O_PSENS], p_noise)
+        else:
+            p_meas = np.empty(n)
+            loop = self.pressure_loop
+            loop.reset()
+            i_max = self.config.valve_current_max_a
+            current = 0.0
+            for k in range(n):
+                K.record(state, out[k])
+                p_meas[k] = self._pressure_sensor(out[k:k + 1, K.O_PSENS], p_noise[k:k + 1])[0]
+                c = float(loop.step(float(target[k]), float(p_meas[k]), ts))
+                if not math.isfinite(c):
+                    log.warning("pressure loop returned %r at t=%.3f s; holding %.3f A",
+                                c, k * ts, current)
+                else:
+                    current = min(max(c, 0.0), i_max)
+                K.advance_sample(state, self._params, self._mux, self._muy, current, n_sub)
+        return self._engagement(cmd, command_sample_time, kind, state, out, p_meas)
+
+    # ------------------------------------------------------------------------------
+    def _check_command(self, command, command_sample_time, kind) -> tuple[np.ndarray, int]:
+        if kind not in COMMAND_KINDS:
+            raise ValueError(f"kind must be one of {COMMAND_KINDS}, got {kind!r}")
+        try:
+            ts_cmd = float(command_sample_time)
+        except (TypeError, ValueError):
+            raise ValueError(
+                f"command_sample_time must be a number, got {command_sample_time!r}") from None
+        if not math.isfinite(ts_cmd) or ts_cmd < self.sample_time * (1 - 1e-9):
+            raise ValueError(f"command_sample_time must be >= the bench sample time "
+                             f"{self.sample_time} s, got {command_sample_time!r}")
+        try:
+            cmd = np.asarray(command, dtype=float).ravel()
+        except (TypeError, ValueError):
+            raise ValueError("command must be an array of numbers") from None
+        if cmd.size == 0:
+            raise ValueError("command is empty")
+        if not np.all(np.isfinite(cmd)):
+            raise ValueError(f"command contains NaN or inf (first at index "
+                             f"{int(np.flatnonzero(~np.isfinite(cmd))[0])})")
+        if kind == "current":
+            hi, unit = self.config.valve_current_max_a, "A"
+        else:
+            if self.pressure_loop is None:
+                raise ValueError("kind='pressure' needs a bench made with pressure_loop=...")
+            hi, unit = PRESSURE_COMMAND_MAX_BAR, "bar"
+        if cmd.min() < 0.0 or cmd.max() > hi + 1e-12:
+            bad = cmd[(cmd < 0.0) | (cmd > hi + 1e-12)][0]
+            raise ValueError(f"command out of range: {bad!r} {unit} not within 0..{hi} {unit}")
+        n = int(round(cmd.size * ts_cmd / self.sample_time))
+        return cmd, max(n, 1)
+
+    def _pressure_sensor(self, p_pa: np.ndarray, noise_bar: np.ndarray) -> np.ndarray:
+        res = self.config.pressure_resolution_bar
+        p = p_pa * 1e-5 + noise_bar
+        if res > 0:
+            p = np.round(p / res) * res
+        return np.clip(p, *PRESSURE_SENSOR_RANGE_BAR)
+
+    def _encoder_speed(self, theta: np.ndarray, theta_before: np.ndarray) -> np.ndarray:
+        """Speed from a quantised encoder angle by a moving difference over the window."""
+        cfg = self.config
+        dtheta = 2.0 * np.pi / cfg.encoder_counts_per_rev
+        w = max(int(round(cfg.speed_window_s / self.sample_time)), 1)
+        offset = self._rng.uniform(0.0, dtheta)
+        full = np.concatenate([theta_before[-w:], theta]) + offset
+        counts = np.floor(full / dtheta)
+        return (counts[w:] - counts[:-w]) * dtheta / (w * self.sample_time)
+
+    def _engagement(self, cmd, ts_cmd, kind, state, out, p_meas) -> Engagement:
+        cfg = self.config
+        n = out.shape[0]
+        ts = self.sample_time
+        t = np.arange(n) * ts
+        w = max(int(round(cfg.speed_window_s / ts)), 1)
+        t_before = -np.arange(w, 0, -1) * ts
+        w_in = cfg.input_speed_rad_s
+        speed_in = self._encoder_speed(out[:, K.O_THIN], w_in * t_before)
+        speed_out = self._encoder_speed(out[:, K.O_THOUT], np.zeros(w))
+        rng = self._rng
+        current = out[:, K.O_I] + rng.standard_normal(n) * cfg.current_noise_a
+        temp = cfg.temperature_c + rng.standard_normal(n) * cfg.temperature_noise_c
+        meas = Measurement(t=t, current_a=current, pressure_bar=p_meas,
+                           speed_in_rad_s=speed_in, speed_out_rad_s=speed_out,
+                           temperature_c=temp)
+        w_out = out[:, K.O_WOUT]
+        tc = state[K.S_TCONTACT]
+        tl = state[K.S_TLOCK]
+        truth = Truth(
+            t=t, pressure_bar=out[:, K.O_PV] * 1e-5, chamber_pressure_bar=out[:, K.O_PC] * 1e-5,
+            piston_position_m=out[:, K.O_Z], torque_nm=out[:, K.O_TORQUE],
+            slip=(w_in - w_out) / w_in, speed_out_rad_s=w_out.copy(),
+            accel_out_rad_s2=out[:, K.O_ALPHA], normal_force_n=out[:, K.O_FN],
+            contact_time_s=float(tc) if tc < n * ts else math.nan,
+            lockup_time_s=float(tl) if tl < n * ts else math.nan)
+        info = {"config": cfg, "seed": self.seed, "spool_position_m": out[:, K.O_X]}
+        return Engagement(command=cmd, command_sample_time_s=float(ts_cmd), kind=kind,
+                          measurement=meas, truth=truth, info=info)
+
+
+def make_bench(config: BenchConfig | None = None, *, pressure_loop: PressureLoop | None = None,
+               seed: int = 0, **overrides) -> SimulatedBench:
+    """Make a simulated bench; keyword overrides replace fields of the configuration.
+
+    Parameters
+    ----------
+    config : BenchConfig, optional
+        Base configuration (default: :class:`BenchConfig` defaults).
+    pressure_loop : PressureLoop, optional
+        Inner pressure loop for ``kind="pressure"`` engagements.
+    seed : int
+        Seed of the sensor noise.
+    **overrides
+        Any :class:`BenchConfig` field, e.g. ``temperature_c=70.0, inertia_kgm2=28.6``.
+
+    Examples
+    --------
+    >>> bench = make_bench(temperature_c=40.0, inertia_kgm2=8.4, seed=0)
+    """
+    base = config if config is not None else BenchConfig()
+    if not isinstance(base, BenchConfig):
+        raise ValueError(f"config must be a BenchConfig, got {type(base).__name__}")
+    cfg = base.replace(**overrides) if overrides else base
+    return SimulatedBench(cfg, pressure_loop=pressure_loop, seed=seed)

@@ -1,0 +1,297 @@
+"""Configuration of the simulated bench: one validated dataclass, SI units inside.
+
+Every field name carries its unit (``_pa``, ``_m``, ``_kgm2`` ...), every field has a
+documented default and the source of that default in its metadata, and
+:func:`parameter_table` renders them as a Markdown table. Operating-point fields use the
+units engineers quote (``temperature_c`` in deg C, ``..._bar`` for the valve hysteresis);
+everything the integrator sees is converted to SI by :mod:`plant.bench`.
+
+Sources quoted in the metadata:
+
+* [FFH] Gao et al., "Research on flexible braking control of a crawler crane during the
+  free-fall hook process", Processes 12 (2024) 250, Table 1 and section 2.3.1
+  (``../shared/papers/free-fall-hook-fuzzy-pid-braking.txt``).
+* [HYS] "Pressure control method of an electro-hydraulic actuated clutch considering
+  hysteresis", section 3.3 (``../shared/papers/clutch-pressure-hysteresis-compensation.txt``).
+* [ILC] Depraetere, Pinte, Swevers, "A reference free iterative learning strategy for wet
+  clutch control", section VI (``../shared/papers/reference-free-ilc-wet-clutch.txt``).
+* [MER] H. E. Merritt, Hydraulic Control Systems, Wiley 1967 (orifice flow, bulk modulus).
+* [ISO] ISO 3448 viscosity grade VG 46 (46 mm2/s at 40 C) with viscosity index ~100
+  (6.8 mm2/s at 100 C); ASTM D341 (Walther) for the temperature dependence.
+* [DES] design value of this bench, chosen so that the torque, pressure and timing scales
+  match a heavy-duty wet clutch like the one of [ILC] (see the comment of the field).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+
+def _p(default: Any, unit: str, source: str, doc: str) -> Any:
+    return field(default=default, metadata={"unit": unit, "source": source, "doc": doc})
+
+
+@dataclass(frozen=True)
+class BenchConfig:
+    """Parameters of the simulated wet-clutch test bench.
+
+    All fields are keyword arguments of :func:`plant.make_bench`. Construction validates
+    every field and raises ``ValueError`` naming the offending one.
+    """
+
+    # --- operating point -------------------------------------------------------------
+    temperature_c: float = _p(40.0, "degC", "ILC", "Oil temperature (40 and 70 C in [ILC]).")
+    inertia_kgm2: float = _p(8.4, "kg m2", "ILC", "Output (load) inertia; [ILC] uses 8.4 and 28.6.")
+    input_speed_rad_s: float = _p(
+        70.0, "rad/s", "DES",
+        "Input drum speed, held constant by the motor (~670 rpm, first gear).")
+    load_torque_nm: float = _p(0.0, "N m", "DES", "Constant load torque on the output shaft.")
+    load_damping_nms_per_rad: float = _p(
+        0.02, "N m s/rad", "DES", "Viscous bearing loss on the output shaft.")
+
+    # --- oil -------------------------------------------------------------------------
+    oil_viscosity_40c_mm2_s: float = _p(46.0, "mm2/s", "ISO", "Kinematic viscosity at 40 C.")
+    oil_viscosity_100c_mm2_s: float = _p(6.8, "mm2/s", "ISO", "Kinematic viscosity at 100 C.")
+    oil_density_15c_kg_m3: float = _p(870.0, "kg/m3", "ISO", "Oil density at 15 C.")
+    oil_thermal_expansion_per_k: float = _p(
+        6.5e-4, "1/K", "MER", "Volumetric thermal expansion of mineral oil.")
+    bulk_modulus_pa: float = _p(
+        1.0e9, "Pa", "MER",
+        "Effective bulk modulus (oil ~1.5 GPa, lowered by entrained air and hoses).")
+
+    # --- supply ----------------------------------------------------------------------
+    supply_pressure_pa: float = _p(
+        22.0e5, "Pa", "HYS", "Regulated line pressure feeding the valve (clutch range 0-20 bar).")
+
+    # --- proportional pressure-reducing valve ----------------------------------------
+    valve_current_max_a: float = _p(1.2, "A", "HYS", "Current range of the valve, 0-1200 mA.")
+    coil_time_constant_s: float = _p(
+        0.002, "s", "DES", "Closed-loop time constant of the PWM current driver.")
+    solenoid_force_gain_n_per_a: float = _p(
+        24.0, "N/A", "DES",
+        "Linear solenoid force coefficient (with the quadratic term: dead zone at 133 mA "
+        "[FFH] and ~18.5 bar at 1.2 A, like the EOL curve of [HYS] eq. 7).")
+    solenoid_force_quadratic_n_per_a2: float = _p(
+        -2.8, "N/A2", "DES", "Quadratic solenoid force coefficient (magnetic saturation).")
+    spool_mass_kg: float = _p(0.0131, "kg", "FFH", "Spool mass (Table 1: 13.1 g).")
+    spool_spring_rate_n_per_m: float = _p(500.0, "N/m", "FFH", "Spool return spring (0.5 N/mm).")
+    spool_spring_preload_n: float = _p(2.4, "N", "FFH", "Spool spring preload (Table 1).")
+    spool_feedback_area_m2: float = _p(
+        1.14e-5, "m2", "FFH",
+        "Pressure feedback area: annulus between the 9.5 mm and 8.7 mm diameters of Table 1.")
+    spool_damping_ns_per_m: float = _p(
+        15.0, "N s/m", "DES",
+        "Viscous spool damping at 40 C (damping orifice of the feedback chamber), scaled "
+        "with oil viscosity.")
+    valve_hysteresis_width_bar: float = _p(
+        0.4, "bar", "HYS",
+        "Width of the current-pressure hysteresis; sets the spool Coulomb friction "
+        "F_c = width * A_fb / 2 ([HYS] measured up to 0.48 bar).")
+    spool_static_friction_ratio: float = _p(
+        1.05, "-", "DES", "Static (breakaway) over Coulomb friction of the spool (stick-slip).")
+    spool_tank_edge_m: float = _p(0.84e-3, "m", "FFH", "Spool travel at which A-T closes.")
+    spool_supply_edge_m: float = _p(
+        1.10e-3, "m", "FFH", "Spool travel at which P-A opens (overlap: the dead zone).")
+    spool_stroke_max_m: float = _p(1.6e-3, "m", "FFH", "Maximum spool travel.")
+    supply_edge_width_m: float = _p(
+        0.016, "m", "DES", "Area gradient of the P-A metering edge (8 mm2 fully open).")
+    tank_edge_width_m: float = _p(0.016, "m", "DES", "Area gradient of the A-T metering edge.")
+    valve_bleed_m3: float = _p(
+        1.1e-12, "m3", "DES",
+        "Control bleed of the valve outlet to tank through the spool clearance: "
+        "Q = coefficient * p / dynamic viscosity (about 1.7 l/min at 10 bar and 40 C). "
+        "Like a variable-bleed solenoid, it damps the valve's pressure-feedback loop.")
+    valve_leak_area_m2: float = _p(
+        1.0e-9, "m2", "DES", "Radial-clearance leakage area of the A-T edge when closed.")
+    discharge_coefficient: float = _p(0.7, "-", "MER", "Orifice discharge coefficient.")
+    flow_force_coefficient: float = _p(
+        0.43, "-", "MER",
+        "Steady flow force F = coefficient * A * dp (2 Cd Cv cos 69 deg), closing the edge.")
+    orifice_transition_reynolds: float = _p(
+        50.0, "-", "MER", "Reynolds number of the laminar-turbulent orifice transition.")
+    orifice_hydraulic_diameter_m: float = _p(
+        4.0e-4, "m", "DES", "Hydraulic diameter of the metering edges (for the transition).")
+
+    # --- line and chamber ------------------------------------------------------------
+    line_volume_m3: float = _p(1.5e-5, "m3", "DES", "Oil volume between valve and feed orifice.")
+    line_length_m: float = _p(0.8, "m", "DES", "Length of the drilled feed passages.")
+    line_diameter_m: float = _p(
+        4.0e-3, "m", "DES", "Diameter of the feed passages (laminar, Hagen-Poiseuille).")
+    feed_orifice_area_m2: float = _p(
+        2.0e-5, "m2", "DES", "Rotary-feed orifice area (turbulent part of the line loss).")
+    chamber_dead_volume_m3: float = _p(
+        3.0e-5, "m3", "DES", "Chamber oil volume with the piston at rest.")
+    seal_leakage_m3: float = _p(
+        6.0e-14, "m3", "DES",
+        "Rotating-seal leakage: Q = coefficient * p / dynamic viscosity (laminar gap).")
+
+    # --- piston ----------------------------------------------------------------------
+    piston_area_m2: float = _p(
+        0.0176, "m2", "FFH", "Piston annulus, 195 mm piston and 125 mm rod diameter (Table 1).")
+    return_spring_preload_n: float = _p(
+        2500.0, "N", "DES", "Return spring preload (1.4 bar on the piston).")
+    return_spring_rate_n_per_m: float = _p(1.5e5, "N/m", "DES", "Return spring stiffness.")
+    piston_gap_m: float = _p(
+        2.0e-3, "m", "FFH", "Piston stroke to the plates ([FFH] Table 1 has 1.3 mm).")
+    cushion_stiffness_n_per_m: float = _p(
+        3.0e7, "N/m", "DES",
+        "Stiffness of the plate pack's cushion (wave) springs after contact: 0.6 mm "
+        "compression at 10 bar net; it makes the torque rise progressive.")
+    piston_damping_ns_per_m: float = _p(
+        3.0e4, "N s/m", "DES", "Seal friction and squeeze film at 40 C, scaled with viscosity.")
+
+    # --- friction pack ---------------------------------------------------------------
+    friction_surfaces: int = _p(10, "-", "DES", "Number of friction surfaces (5 discs).")
+    friction_radius_outer_m: float = _p(0.105, "m", "DES", "Outer radius of the friction lining.")
+    friction_radius_inner_m: float = _p(0.080, "m", "DES", "Inner radius of the friction lining.")
+    friction_mu_slip_speed_rad_s: tuple[float, ...] = _p(
+        (0.0, 2.0, 10.0, 30.0, 100.0), "rad/s", "DES",
+        "Slip speeds of the friction-coefficient table (as Modelica's Clutch mu_pos).")
+    friction_mu: tuple[float, ...] = _p(
+        (0.105, 0.110, 0.118, 0.125, 0.130), "-", "DES",
+        "Kinetic friction coefficient at those slip speeds (paper-based lining in ATF, "
+        "rising with slip speed: no shudder).")
+    friction_mu_scale: float = _p(1.0, "-", "DES", "Wear factor on the friction coefficient.")
+    static_friction_peak: float = _p(
+        1.15, "-", "DES", "Static over kinetic friction at zero slip (Modelica peak).")
+    drag_film_min_m: float = _p(
+        5.0e-5, "m", "DES", "Smallest oil film per surface in the drag-torque model.")
+
+    # --- sensors and integration -----------------------------------------------------
+    sample_time_s: float = _p(0.001, "s", "ILC", "Sensor sample time (1 kHz).")
+    pressure_noise_bar: float = _p(0.02, "bar", "DES", "Std of the pressure sensor noise.")
+    pressure_resolution_bar: float = _p(
+        0.006, "bar", "DES", "Pressure quantisation (12 bit over 25 bar).")
+    pressure_sensor_time_constant_s: float = _p(
+        5.0e-4, "s", "DES", "Pressure transducer time constant.")
+    encoder_counts_per_rev: int = _p(
+        4096, "-", "DES", "Incremental encoder counts per revolution (1024 lines x 4).")
+    speed_window_s: float = _p(
+        0.004, "s", "DES", "Counting window of the speed estimate (moving difference).")
+    current_noise_a: float = _p(0.001, "A", "DES", "Std of the current feedback noise.")
+    temperature_noise_c: float = _p(0.1, "degC", "DES", "Std of the temperature sensor noise.")
+    substeps_per_sample: int = _p(
+        10, "-", "DES", "Integrator sub-steps per sensor sample (0.1 ms at 1 kHz).")
+
+    def __post_init__(self) -> None:
+        _validate(self)
+
+    # --- conveniences ----------------------------------------------------------------
+    def replace(self, **overrides: Any) -> BenchConfig:
+        """A copy with some fields replaced (validated); unknown names raise ``ValueError``."""
+        unknown = sorted(set(overrides) - {f.name for f in dataclasses.fields(self)})
+        if unknown:
+            raise ValueError(f"unknown bench parameter(s): {', '.join(unknown)}")
+        return dataclasses.replace(self, **overrides)
+
+    def to_dict(self) -> dict[str, Any]:
+        """All fields as a plain dict (tuples kept)."""
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, values: dict[str, Any]) -> BenchConfig:
+        """Build from a dict, e.g. parsed TOML; unknown keys raise ``ValueError``."""
+        return cls().replace(**_coerce(values))
+
+    @classmethod
+    def from_toml(cls, path: str | Path) -> BenchConfig:
+        """Load from a TOML file: top-level keys, or a ``[bench]`` table, are field names."""
+        path = Path(path)
+        try:
+            data = tomllib.loads(path.read_text())
+        except FileNotFoundError as exc:
+            raise ValueError(f"config file not found: {path}") from exc
+        except tomllib.TOMLDecodeError as exc:
+            raise ValueError(f"config file {path} is not valid TOML: {exc}") from exc
+        if "bench" in data and isinstance(data["bench"], dict):
+            data = data["bench"]
+        return cls.from_dict(data)
+
+
+_INT_FIELDS = {"friction_surfaces", "encoder_counts_per_rev", "substeps_per_sample"}
+_TUPLE_FIELDS = {"friction_mu_slip_speed_rad_s", "friction_mu"}
+
+
+def _coerce(values: dict[str, Any]) -> dict[str, Any]:
+    out = {}
+    for k, v in values.items():
+        if k in _TUPLE_FIELDS and isinstance(v, list):
+            v = tuple(v)
+        out[k] = v
+    return out
+
+
+def _is_number(v: Any) -> bool:
+    return isinstance(v, int | float) and not isinstance(v, bool)
+
+
+def _validate(cfg: BenchConfig) -> None:
+    for f in dataclasses.fields(cfg):
+        v = getattr(cfg, f.name)
+        if f.name in _TUPLE_FIELDS:
+            if not isinstance(v, tuple) or not all(_is_number(x) for x in v):
+                raise ValueError(f"{f.name} must be a sequence of numbers, got {v!r}")
+            if not all(math.isfinite(x) for x in v):
+                raise ValueError(f"{f.name} must be finite, got {v!r}")
+            continue
+        if not _is_number(v):
+            raise ValueError(f"{f.name} must be a number, got {v!r}")
+        if not math.isfinite(v):
+            raise ValueError(f"{f.name} must be finite, got {v!r}")
+        if f.name in _INT_FIELDS and (int(v) != v or v < 1):
+            raise ValueError(f"{f.name} must be a positive integer, got {v!r}")
+    nonneg = {"load_torque_nm", "load_damping_nms_per_rad", "valve_leak_area_m2",
+              "pressure_noise_bar", "pressure_resolution_bar", "current_noise_a",
+              "temperature_noise_c", "pressure_sensor_time_constant_s", "seal_leakage_m3"}
+    free_sign = {"temperature_c", "solenoid_force_quadratic_n_per_a2"}
+    for f in dataclasses.fields(cfg):
+        if f.name in _TUPLE_FIELDS or f.name in free_sign:
+            continue
+        v = getattr(cfg, f.name)
+        if f.name in nonneg:
+            if v < 0:
+                raise ValueError(f"{f.name} must be >= 0, got {v!r}")
+        elif v <= 0:
+            raise ValueError(f"{f.name} must be > 0, got {v!r}")
+    if not -30.0 <= cfg.temperature_c <= 150.0:
+        raise ValueError(f"temperature_c must be within -30..150 C, got {cfg.temperature_c!r}")
+    if cfg.oil_viscosity_100c_mm2_s >= cfg.oil_viscosity_40c_mm2_s:
+        raise ValueError("oil_viscosity_100c_mm2_s must be below oil_viscosity_40c_mm2_s")
+    if not cfg.spool_tank_edge_m < cfg.spool_supply_edge_m < cfg.spool_stroke_max_m:
+        raise ValueError(
+            "spool_supply_edge_m must lie between spool_tank_edge_m and spool_stroke_max_m")
+    if cfg.friction_radius_inner_m >= cfg.friction_radius_outer_m:
+        raise ValueError("friction_radius_inner_m must be below friction_radius_outer_m")
+    x, mu = cfg.friction_mu_slip_speed_rad_s, cfg.friction_mu
+    if len(x) != len(mu) or len(x) < 1:
+        raise ValueError("friction_mu and friction_mu_slip_speed_rad_s must have equal length")
+    if x[0] != 0.0 or any(b <= a for a, b in zip(x, x[1:], strict=False)):
+        raise ValueError("friction_mu_slip_speed_rad_s must start at 0 and increase")
+    if any(m <= 0 for m in mu):
+        raise ValueError("friction_mu must be > 0")
+    if cfg.static_friction_peak < 1.0:
+        raise ValueError("static_friction_peak must be >= 1")
+    if cfg.spool_static_friction_ratio < 1.0:
+        raise ValueError("spool_static_friction_ratio must be >= 1")
+    max_force = (cfg.solenoid_force_gain_n_per_a * cfg.valve_current_max_a
+                 + cfg.solenoid_force_quadratic_n_per_a2 * cfg.valve_current_max_a ** 2)
+    if max_force <= cfg.spool_spring_preload_n:
+        raise ValueError("solenoid force at valve_current_max_a does not overcome the preload")
+    if cfg.speed_window_s < cfg.sample_time_s:
+        raise ValueError("speed_window_s must be at least one sample_time_s")
+
+
+def parameter_table(cfg: BenchConfig | None = None) -> str:
+    """The parameters as a Markdown table: name, value, unit, source, meaning."""
+    cfg = cfg or BenchConfig()
+    rows = ["| parameter | value | unit | source | meaning |", "|---|---|---|---|---|"]
+    for f in dataclasses.fields(cfg):
+        m = f.metadata
+        rows.append(f"| `{f.name}` | {getattr(cfg, f.name)} | {m['unit']} | {m['source']} "
+                    f"| {m['doc']} |")
+    return "\n".join(rows)

@@ -1,0 +1,380 @@
+"""The bench's fixed-step integrator, compiled with numba.
+
+Why a compiled kernel: the hydraulics are stiff (oil column against the piston and the
+cushion spring, the valve's pressure-feedback loop at a few hundred rad/s, laminar
+orifices near zero pressure drop), so the integrator takes 10 implicit sub-steps per
+1 kHz sensor sample, 20 000 per simulated 2 s engagement, each with branching (spool
+stick-slip, piston stops and contact, clutch lock-up). Vectorised numpy cannot express
+that sequential logic; numba runs it at well over 200x real time on one core.
+
+Scheme (per sub-step of length h)
+---------------------------------
+* Coil current: exact first-order response to the commanded current.
+* Spool, valve pressure, chamber pressure, piston: linearly implicit (backward) Euler on
+  the coupled system; the flows are linearised at the start of the step. The coupling is
+  a chain (spool velocity - valve pressure - chamber pressure - piston velocity), so the
+  4x4 system is tridiagonal and is solved by the Thomas algorithm in closed form. This is
+  unconditionally stable for the stiff modes.
+* Spool friction: Karnopp-style stick-slip, solved implicitly: the spool stays stuck while
+  the force needed to hold it is below the static friction; a velocity reversal within a
+  step sticks it.
+* Piston: massless (its natural frequency against the oil column is above 10 kHz, far
+  beyond the 1 kHz sensors), on a rest stop, free, or engaged on the plates' cushion
+  spring. The free -> engaged event (contact) is located exactly: the step is split at the
+  contact instant by a secant iteration on the step length.
+* Output shaft: semi-implicit Euler with the torque of the step; the lock-up event (slip
+  speed crossing zero) is located exactly within the step (the torque is constant over
+  the step, so the crossing instant is linear) and the clutch then sticks
+  (Modelica-style stuck mode: the clutch carries the load torque while the static
+  capacity allows, with no chattering).
+
+All quantities are SI. Parameters come as a flat float array indexed by the ``P_*``
+constants, state as a float array indexed by the ``S_*`` constants.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+# ---- parameter indices --------------------------------------------------------------
+(P_H, P_TAU_COIL, P_F1, P_F2, P_MS, P_KS, P_FS0, P_AFB, P_CV, P_FC, P_FSTAT, P_XAT,
+ P_XPA, P_XMAX, P_WPA, P_WAT, P_ALEAK, P_KQ, P_DPTR, P_PS, P_CL, P_RLAM, P_RTURB,
+ P_VC0, P_BETA, P_GLEAK, P_GBLEED, P_AP, P_FR0, P_KR, P_GAP, P_KCUSH, P_CP, P_NRM,
+ P_MUSCALE, P_MUPEAK, P_KDRAG, P_NSURF, P_H0, P_J, P_WIN, P_TLOAD, P_CLOAD,
+ P_SENS_DECAY, P_KFF) = range(45)
+N_PARAMS = 45
+
+# ---- state indices ------------------------------------------------------------------
+(S_I, S_X, S_V, S_PV, S_PC, S_Z, S_WOUT, S_THOUT, S_THIN, S_PSENS, S_PMODE, S_STUCK,
+ S_SPSTUCK, S_T, S_TCONTACT, S_TLOCK, S_TORQUE, S_FN, S_ALPHA) = range(19)
+N_STATE = 19
+
+# piston modes
+REST, FREE, ENGAGED = 0.0, 1.0, 2.0
+
+# ---- recorded signals per sensor sample ---------------------------------------------
+(O_I, O_PV, O_PC, O_Z, O_TORQUE, O_WOUT, O_ALPHA, O_FN, O_THOUT, O_THIN, O_PSENS,
+ O_X) = range(12)
+N_OUT = 12
+
+
+def initial_state(params: np.ndarray) -> np.ndarray:
+    """The disengaged bench at rest: no current, no pressure, output shaft standing."""
+    s = np.zeros(N_STATE)
+    s[S_PMODE] = REST
+    s[S_SPSTUCK] = 1.0
+    s[S_TCONTACT] = np.nan
+    s[S_TLOCK] = np.nan
+    return s
+
+
+@njit(cache=True, inline="always")
+def _phi(dp: float, dptr: float) -> tuple[float, float]:
+    """Orifice pressure function with a smooth laminar-turbulent transition.
+
+    ``phi = dp / (dp^2 + dptr^2)^(1/4)``: ``sqrt(|dp|)`` for ``|dp| >> dptr`` (turbulent),
+    linear for ``|dp| << dptr`` (laminar). Returns (phi, dphi/ddp).
+    """
+    r = dp * dp + dptr * dptr
+    q = r ** -0.25
+    return dp * q, (0.5 * dp * dp + dptr * dptr) * q / r
+
+
+@njit(cache=True, inline="always")
+def _line_flow(dp: float, rlam: float, rturb: float) -> tuple[float, float]:
+    """Flow through the feed line (laminar passage in series with a turbulent orifice).
+
+    Solves ``dp = rlam Q + rturb Q |Q|``; returns (Q, dQ/ddp).
+    """
+    a = abs(dp)
+    q = 2.0 * a / (rlam + math.sqrt(rlam * rlam + 4.0 * rturb * a))
+    g = 1.0 / (rlam + 2.0 * rturb * q)
+    return (q if dp >= 0.0 else -q), g
+
+
+@njit(cache=True, inline="always")
+def _tri4(a11, a12, ra, a21, a22, a23, rc, a32, a33, a34, rd, a43, a44, re):
+    """Solve the tridiagonal system [a11 a12; a21 a22 a23; a32 a33 a34; a43 a44] x = r."""
+    c1 = a12 / a11
+    d1 = ra / a11
+    m2 = a22 - a21 * c1
+    c2 = a23 / m2
+    d2 = (rc - a21 * d1) / m2
+    m3 = a33 - a32 * c2
+    c3 = a34 / m3
+    d3 = (rd - a32 * d2) / m3
+    m4 = a44 - a43 * c3
+    x4 = (re - a43 * d3) / m4
+    x3 = d3 - c3 * x4
+    x2 = d2 - c2 * x3
+    x1 = d1 - c1 * x2
+    return x1, x2, x3, x4
+
+
+@njit(cache=True)
+def _step(s: np.ndarray, p: np.ndarray, mux: np.ndarray, muy: np.ndarray,
+          i_cmd: float, h: float) -> None:
+    """Advance the state ``s`` in place by ``h`` seconds with the current piston mode."""
+    # coil current: exact first order towards the command
+    cur = s[S_I] + (i_cmd - s[S_I]) * (1.0 - math.exp(-h / p[P_TAU_COIL]))
+    s[S_I] = cur
+    f_sol = p[P_F1] * cur + p[P_F2] * cur * cur
+
+    x = s[S_X]
+    v = s[S_V]
+    pv = s[S_PV]
+    pc = s[S_PC]
+    z = s[S_Z]
+    mode = s[S_PMODE]
+
+    # --- valve flows, linearised at the start of the step ---
+    kq = p[P_KQ]
+    open_pa = x - p[P_XPA]
+    open_at = p[P_XAT] - x
+    a_pa = p[P_WPA] * open_pa if open_pa > 0.0 else 0.0
+    a_at = (p[P_WAT] * open_at if open_at > 0.0 else 0.0) + p[P_ALEAK]
+    phi_s, dphi_s = _phi(p[P_PS] - pv, p[P_DPTR])
+    phi_t, dphi_t = _phi(pv, p[P_DPTR])
+    q0 = kq * (a_pa * phi_s - a_at * phi_t) - p[P_GBLEED] * pv
+    qx = kq * ((p[P_WPA] * phi_s if open_pa > 0.0 else 0.0)
+               + (p[P_WAT] * phi_t if open_at > 0.0 else 0.0))
+    qp = -kq * (a_pa * dphi_s + a_at * dphi_t) - p[P_GBLEED]
+    ql0, gl = _line_flow(pv - pc, p[P_RLAM], p[P_RTURB])
+    gk = p[P_GLEAK]
+    qk0 = gk * pc
+    cl = p[P_CL]
+    cc = (p[P_VC0] + p[P_AP] * z) / p[P_BETA]
+
+    # --- piston row ---
+    engaged = mode == ENGAGED
+    if mode == REST:
+        a34 = 0.0
+        a43 = 0.0
+        a44 = 1.0
+        re = 0.0
+    else:
+        kz = p[P_KR] + (p[P_KCUSH] if engaged else 0.0)
+        f_pist = p[P_FR0] + p[P_KR] * z + (p[P_KCUSH] * (z - p[P_GAP]) if engaged else 0.0)
+        a34 = p[P_AP]
+        a43 = -p[P_AP]
+        a44 = p[P_CP] + kz * h
+        re = p[P_AP] * pc - f_pist
+
+    a21 = -qx * h
+    a22 = cl / h - qp + gl
+    a23 = -gl
+    rc = q0 - ql0
+    a32 = -gl
+    a33 = cc / h + gl + gk
+    rd = ql0 - qk0
+
+    # --- spool with steady flow forces and stick-slip friction ---
+    # flow forces close the metering edge they pass: F = -kff (A_pa (ps - pv) - A_at pv)
+    kff = p[P_KFF]
+    dps = p[P_PS] - pv
+    f_ff = -kff * (a_pa * dps - a_at * pv)
+    ffx = -kff * ((p[P_WPA] * dps if open_pa > 0.0 else 0.0)
+                  + (p[P_WAT] * pv if open_at > 0.0 else 0.0))
+    ffp = kff * (a_pa + a_at)
+    ms = p[P_MS]
+    a11_free = ms / h + p[P_CV] + (p[P_KS] - ffx) * h
+    a12 = p[P_AFB] - ffp
+    # non-friction force at the start of the step
+    f_nf = f_sol - p[P_FS0] - p[P_KS] * x - p[P_AFB] * pv + f_ff
+    stuck = s[S_SPSTUCK] > 0.5
+
+    # hypothesis: the spool is held (v = 0) over the step
+    vs, dpv, dpc, zd = _tri4(1.0, 0.0, 0.0, a21, a22, a23, rc, a32, a33, a34, rd,
+                             a43, a44, re)
+    f_req = ms * v / h + f_nf - a12 * dpv  # force friction must supply to hold it
+    if stuck and abs(f_req) <= p[P_FSTAT]:
+        v_new = 0.0
+    else:
+        direction = math.copysign(1.0, v) if (not stuck and v != 0.0) else math.copysign(
+            1.0, f_req)
+        ra = ms * v / h + f_nf - p[P_FC] * direction
+        v_new, dpv2, dpc2, zd2 = _tri4(a11_free, a12, ra, a21, a22, a23, rc,
+                                       a32, a33, a34, rd, a43, a44, re)
+        if v_new * direction <= 0.0:
+            # the velocity would reverse within the step: friction brings it to rest
+            if abs(f_req) <= p[P_FSTAT]:
+                v_new = 0.0
+            else:
+                direction = math.copysign(1.0, f_req)
+                ra = ms * v / h + f_nf - p[P_FC] * direction
+                v_new, dpv2, dpc2, zd2 = _tri4(a11_free, a12, ra, a21, a22, a23, rc,
+                                               a32, a33, a34, rd, a43, a44, re)
+                if v_new * direction <= 0.0:
+                    v_new = 0.0
+        if v_new != 0.0:
+            dpv, dpc, zd = dpv2, dpc2, zd2
+    x_new = x + h * v_new
+    if x_new <= 0.0:
+        x_new = 0.0
+        v_new = 0.0
+    elif x_new >= p[P_XMAX]:
+        x_new = p[P_XMAX]
+        v_new = 0.0
+    s[S_X] = x_new
+    s[S_V] = v_new
+    s[S_SPSTUCK] = 1.0 if v_new == 0.0 else 0.0
+
+    pv_new = pv + dpv
+    pc_new = pc + dpc
+    if pv_new < 0.0:
+        pv_new = 0.0
+    if pc_new < 0.0:
+        pc_new = 0.0
+    s[S_PV] = pv_new
+    s[S_PC] = pc_new
+
+    # --- piston position and mode (contact is handled exactly by the caller) ---
+    z_new = z + h * zd
+    if mode == REST:
+        z_new = 0.0
+        if p[P_AP] * pc_new > p[P_FR0]:
+            s[S_PMODE] = FREE
+    elif mode == FREE:
+        if z_new <= 0.0:
+            z_new = 0.0
+            s[S_PMODE] = REST
+    else:  # engaged
+        if z_new < p[P_GAP]:
+            s[S_PMODE] = FREE
+    s[S_Z] = z_new
+    fn = p[P_KCUSH] * (z_new - p[P_GAP]) if z_new > p[P_GAP] else 0.0
+    s[S_FN] = fn
+
+    # --- output shaft: friction, drag, lock-up ---
+    win = p[P_WIN]
+    wout = s[S_WOUT]
+    j = p[P_J]
+    t_hold = p[P_TLOAD] + p[P_CLOAD] * win  # torque that holds the output at input speed
+    if s[S_STUCK] > 0.5:
+        cap = p[P_MUPEAK] * muy[0] * p[P_MUSCALE] * p[P_NRM] * fn
+        if abs(t_hold) <= cap:
+            s[S_TORQUE] = t_hold
+            s[S_ALPHA] = 0.0
+            s[S_WOUT] = win
+            s[S_THOUT] += h * win
+            s[S_THIN] += h * win
+            s[S_T] += h
+            return
+        s[S_STUCK] = 0.0
+    dw = win - wout
+    if fn > 0.0:
+        mu = p[P_MUSCALE] * np.interp(abs(dw), mux, muy)
+        sgn = math.copysign(1.0, dw) if dw != 0.0 else math.copysign(1.0, t_hold)
+        torque = sgn * mu * p[P_NRM] * fn
+    else:
+        film = (p[P_GAP] - z_new) / p[P_NSURF] + p[P_H0]
+        torque = p[P_KDRAG] * dw / film
+    w_new = (j * wout + h * (torque - p[P_TLOAD])) / (j + h * p[P_CLOAD])
+    dw_new = win - w_new
+    if fn > 0.0 and dw != 0.0 and dw * dw_new <= 0.0:
+        cap = p[P_MUPEAK] * muy[0] * p[P_MUSCALE] * p[P_NRM] * fn
+        if abs(t_hold) <= cap:
+            theta = dw / (dw - dw_new)
+            s[S_THOUT] += theta * h * 0.5 * (wout + win) + (1.0 - theta) * h * win
+            s[S_WOUT] = win
+            s[S_STUCK] = 1.0
+            if math.isnan(s[S_TLOCK]):
+                s[S_TLOCK] = s[S_T] + theta * h
+            s[S_TORQUE] = t_hold
+            s[S_ALPHA] = 0.0
+            s[S_THIN] += h * win
+            s[S_T] += h
+            return
+    s[S_THOUT] += 0.5 * h * (wout + w_new)
+    s[S_WOUT] = w_new
+    s[S_TORQUE] = torque
+    s[S_ALPHA] = (torque - p[P_TLOAD] - p[P_CLOAD] * w_new) / j
+    s[S_THIN] += h * win
+    s[S_T] += h
+
+
+@njit(cache=True)
+def _substep(s: np.ndarray, scratch: np.ndarray, p: np.ndarray, mux: np.ndarray,
+             muy: np.ndarray, i_cmd: float, h: float) -> None:
+    """One sub-step with exact location of the piston-contact event."""
+    if s[S_PMODE] != FREE:
+        _step(s, p, mux, muy, i_cmd, h)
+        return
+    scratch[:] = s
+    _step(scratch, p, mux, muy, i_cmd, h)
+    gap = p[P_GAP]
+    z0 = s[S_Z]
+    if not scratch[S_Z] > gap or scratch[S_PMODE] != FREE:
+        s[:] = scratch
+        return
+    # contact within this step: find h1 with z(h1) = gap (secant on the step length)
+    h1 = h * (gap - z0) / (scratch[S_Z] - z0)
+    for _ in range(4):
+        scratch[:] = s
+        _step(scratch, p, mux, muy, i_cmd, h1)
+        dz = scratch[S_Z] - z0
+        if dz <= 0.0:
+            break
+        h_next = h1 * (gap - z0) / dz
+        if h_next > h:
+            h_next = h
+        if abs(h_next - h1) < 1e-12 * h:
+            h1 = h_next
+            break
+        h1 = h_next
+    scratch[:] = s
+    _step(scratch, p, mux, muy, i_cmd, h1)
+    scratch[S_Z] = gap
+    scratch[S_PMODE] = ENGAGED
+    if math.isnan(scratch[S_TCONTACT]):
+        scratch[S_TCONTACT] = scratch[S_T]
+    s[:] = scratch
+    if h - h1 > 0.0:
+        _step(s, p, mux, muy, i_cmd, h - h1)
+
+
+@njit(cache=True)
+def record(s: np.ndarray, row: np.ndarray) -> None:
+    """Copy the recorded signals of state ``s`` into ``row`` (indexed by ``O_*``)."""
+    row[O_I] = s[S_I]
+    row[O_PV] = s[S_PV]
+    row[O_PC] = s[S_PC]
+    row[O_Z] = s[S_Z]
+    row[O_TORQUE] = s[S_TORQUE]
+    row[O_WOUT] = s[S_WOUT]
+    row[O_ALPHA] = s[S_ALPHA]
+    row[O_FN] = s[S_FN]
+    row[O_THOUT] = s[S_THOUT]
+    row[O_THIN] = s[S_THIN]
+    row[O_PSENS] = s[S_PSENS]
+    row[O_X] = s[S_X]
+
+
+@njit(cache=True)
+def advance_sample(s: np.ndarray, p: np.ndarray, mux: np.ndarray, muy: np.ndarray,
+                   i_cmd: float, n_sub: int) -> None:
+    """Advance the state ``s`` by one sensor sample (``n_sub`` sub-steps) at current ``i_cmd``."""
+    scratch = np.empty_like(s)
+    h = p[P_H]
+    for _ in range(n_sub):
+        _substep(s, scratch, p, mux, muy, i_cmd, h)
+        s[S_PSENS] += (s[S_PV] - s[S_PSENS]) * p[P_SENS_DECAY]
+
+
+@njit(cache=True)
+def run(s: np.ndarray, p: np.ndarray, mux: np.ndarray, muy: np.ndarray,
+        i_cmd: np.ndarray, n_sub: int, out: np.ndarray) -> None:
+    """Simulate ``len(i_cmd)`` sensor samples with the current commands ``i_cmd`` (A).
+
+    ``out[k]`` receives the signals at sample instant k, before command k acts.
+    """
+    scratch = np.empty_like(s)
+    h = p[P_H]
+    for k in range(i_cmd.shape[0]):
+        record(s, out[k])
+        for _ in range(n_sub):
+            _substep(s, scratch, p, mux, muy, i_cmd[k], h)
+            s[S_PSENS] += (s[S_PV] - s[S_PSENS]) * p[P_SENS_DECAY]
