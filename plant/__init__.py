@@ -26,6 +26,6 @@ __all__ = [
 ]
 
 from plant.bench import SimulatedBench, make_bench  # noqa: E402
-from plant.config import BenchConfig, parameter_table  # noqa: E402
+from plant.config import BenchConfig, parameter_table, random_config  # noqa: E402
 
-__all__ += ["BenchConfig", "SimulatedBench", "make_bench", "parameter_table"]
+__all__ += ["BenchConfig", "SimulatedBench", "make_bench", "parameter_table", "random_config"]

@@ -295,3 +295,45 @@ def parameter_table(cfg: BenchConfig | None = None) -> str:
         rows.append(f"| `{f.name}` | {getattr(cfg, f.name)} | {m['unit']} | {m['source']} "
                     f"| {m['doc']} |")
     return "\n".join(rows)
+
+
+# --- plant-to-plant variation ----------------------------------------------------------
+VARIATION_SPREADS: dict[str, tuple[str, float, float]] = {
+    # field: (kind, low, high); "scale" multiplies the base value, "uniform" draws the value
+    "friction_mu_scale": ("scale", 0.85, 1.15),          # lining wear / oil ageing, +-15 %
+    "return_spring_preload_n": ("scale", 0.90, 1.10),    # spring tolerance and set, +-10 %
+    "return_spring_rate_n_per_m": ("scale", 0.90, 1.10),
+    "piston_gap_m": ("scale", 0.85, 1.25),               # plate wear opens the gap
+    "valve_hysteresis_width_bar": ("uniform", 0.3, 0.5),  # [HYS]: 0.3-0.5 bar
+    "pressure_noise_bar": ("scale", 0.5, 1.5),
+}
+"""Documented spreads of :func:`random_config`: kind, low, high per field."""
+
+
+def random_config(seed: int, base: BenchConfig | None = None,
+                  spreads: dict[str, tuple[str, float, float]] | None = None) -> BenchConfig:
+    """A randomly varied plant, reproducible from ``seed``.
+
+    Parameters
+    ----------
+    seed : int
+        Seed of the draw; the same seed gives the same plant.
+    base : BenchConfig, optional
+        The nominal plant (default: :class:`BenchConfig` defaults). Temperature and inertia
+        are taken from it unchanged (they are the sweep's grid axes).
+    spreads : dict, optional
+        ``{field: ("scale" | "uniform", low, high)}``; default :data:`VARIATION_SPREADS`.
+        Each factor or value is drawn uniformly in [low, high].
+    """
+    import numpy as np
+
+    base = base or BenchConfig()
+    spreads = VARIATION_SPREADS if spreads is None else spreads
+    rng = np.random.default_rng(seed)
+    overrides = {}
+    for name, (kind, lo, hi) in spreads.items():
+        if kind not in ("scale", "uniform") or not lo <= hi:
+            raise ValueError(f"bad spread for {name}: {(kind, lo, hi)!r}")
+        draw = float(rng.uniform(lo, hi))
+        overrides[name] = getattr(base, name) * draw if kind == "scale" else draw
+    return base.replace(**overrides)
