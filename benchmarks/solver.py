@@ -1,0 +1,346 @@
+"""Solver timing of the low level (bisection over K1, one LP per candidate).
+
+:func:`run_solver_benchmark` returns the ``bench.json`` keys of the solver benchmark and
+:func:`format_table` prints them. Variants, all on the same LPs of the reference models
+(:func:`reference_models`, default :class:`ilc.optimizer.LowLevelConfig`):
+
+``bisection_ms[solver]``
+    cvxpy with parameters (DPP), one compiled problem per K1 kept in a cache, re-solved by
+    setting parameter values (the first, compiling bisection excluded from the median).
+``bisection_rebuild_ms[solver]``
+    A new cvxpy problem for every LP (constants, no parameters).
+``bisection_direct_ms``
+    The floor: the LPs assembled once in sparse standard form and handed to HiGHS (highspy,
+    dual simplex, presolve on) from scratch every time.
+``bisection_warm_ms``
+    The default path: one persistent HiGHS model per K1, restarted from its previous basis,
+    over a simulated campaign (models perturbed ~1 %, p1 ~0.1 bar, gamma ~2 % between
+    engagements); ``bisection_cold_campaign_ms`` is the direct floor on the same sequence.
+"""
+
+from __future__ import annotations
+
+import math
+import statistics
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from ilc.optimizer import (
+    OPTIMAL,
+    LowLevelConfig,
+    LowLevelOptimizer,
+    LowLevelResult,
+    ModelSet,
+)
+
+REFERENCE_GAMMA = 3.0
+"""Piston gain of the reference case, normalised travel per A."""
+REFERENCE_P1_BAR = 5.0
+"""Switch pressure of the reference case, bar."""
+
+
+@dataclass
+class ExampleModel:
+    """A minimal output-error model with the attributes of :class:`ilc.optimizer.IOModel`."""
+
+    b: np.ndarray
+    f: np.ndarray
+    nk: int = 1
+    u_offset: float = 0.0
+    y_offset: float = 0.0
+
+
+def _from_poles(poles, dc_gain: float, split, **kw) -> ExampleModel:
+    poly = np.poly(np.asarray(poles, dtype=float))
+    return ExampleModel(b=dc_gain * poly.sum() * np.asarray(split, dtype=float), f=poly[1:], **kw)
+
+
+def reference_models(sample_time_s: float = 0.01) -> ModelSet:
+    """Realistic hand-made models of the three low-level models at Ts = ``sample_time_s``.
+
+    * filling pressure: poles of 10, 20, 30 ms, 16 bar/A, u_offset 0.13 A, nk = 1;
+    * slip-phase pressure: poles of 12, 22, 35 ms, 15.5 bar/A, u_offset 0.13 A;
+    * slip: ``Fs = (1 - 0.998 q^-1)(1 - 0.6 q^-1)(1 - 0.3 q^-1)``, nearly an integrator with
+      ds/dt = -1.28 /s per A above u_offset 0.25 A (-0.08 /s per bar), y_offset 1.
+    """
+    ts = sample_time_s
+    fill = _from_poles(np.exp(-ts / np.array([0.010, 0.020, 0.030])), 16.0, [0.5, 0.3, 0.2],
+                       u_offset=0.13)
+    slip_p = _from_poles(np.exp(-ts / np.array([0.012, 0.022, 0.035])), 15.5, [0.5, 0.3, 0.2],
+                         u_offset=0.13)
+    fs = np.poly([0.998, 0.6, 0.3])
+    rate_per_a = -1.28 * ts  # slip change per sample per A above the offset
+    bs = rate_per_a * (1 - 0.6) * (1 - 0.3) * np.array([0.6, 0.4])
+    slip = ExampleModel(b=bs, f=fs[1:], nk=1, u_offset=0.25, y_offset=1.0)
+    return ModelSet(fill, slip_p, slip)
+
+
+def perturb_models(models: ModelSet, rng: np.random.Generator, rel: float = 0.01) -> ModelSet:
+    """Models as a campaign changes them: gains and pole time constants moved by ~``rel``.
+
+    Poles ``r`` become ``r ** (1 / (1 + rel * n))`` (time constant changed by ``rel``), so
+    stable models stay stable; every numerator coefficient is scaled by ``1 + rel * n``.
+    """
+    out = []
+    for m in models:
+        poles = np.roots(np.concatenate([[1.0], m.f]))
+        radius = np.abs(poles)
+        factor = 1.0 / (1.0 + rel * rng.standard_normal(poles.size))
+        new_poles = poles / radius * radius**factor
+        f = np.real(np.poly(new_poles))[1:]
+        b = np.asarray(m.b) * (1.0 + rel * rng.standard_normal(np.size(m.b)))
+        out.append(ExampleModel(b=b, f=f, nk=m.nk, u_offset=m.u_offset, y_offset=m.y_offset))
+    return ModelSet(*out)
+
+
+def campaign_sequence(n: int, seed: int = 0) -> list[tuple[ModelSet, float, float]]:
+    """``n`` consecutive engagements' (models, gamma, p1) as a campaign drifts them."""
+    rng = np.random.default_rng(seed)
+    models, gamma, p1 = reference_models(), REFERENCE_GAMMA, REFERENCE_P1_BAR
+    seq = [(models, gamma, p1)]
+    for _ in range(n - 1):
+        models = perturb_models(models, rng)
+        gamma *= 1.0 + 0.02 * rng.standard_normal()
+        p1 += 0.1 * rng.standard_normal()
+        seq.append((models, gamma, p1))
+    return seq
+
+
+def _median_ms(times_s: list[float]) -> float:
+    return 1e3 * statistics.median(times_s)
+
+
+def _timed_runs(opt: LowLevelOptimizer, problems, **kw) -> tuple[list[float], list[LowLevelResult]]:
+    times, results = [], []
+    for models, gamma, p1 in problems:
+        t0 = time.perf_counter()
+        res = opt.solve(models, gamma, p1, **kw)
+        times.append(time.perf_counter() - t0)
+        results.append(res)
+    return times, results
+
+
+def _rel(a: float, b: float) -> float:
+    return abs(a - b) / max(abs(b), 1e-12)
+
+
+def _naive_osqp_bisection(cfg: LowLevelConfig, models, gamma, p1, eps: float,
+                          max_iter: int, reference: LowLevelOptimizer) -> dict:
+    """OSQP used naively: every 'optimal'/'optimal_inaccurate' answer taken unchecked as
+    feasible, anything else as infeasible. Returns its K1*, the objective error against
+    HiGHS at the same K1 and how far its answer violates the LP's rows and bounds."""
+    ocfg = cfg.replace(solver="OSQP", path="cvxpy", feas_tol=math.inf, osqp_eps=eps,
+                       osqp_max_iter=max_iter)
+    opt = LowLevelOptimizer(ocfg)
+    lo, hi = cfg.k1_min - 1, cfg.k1_max + 1
+    best = None
+    n_claimed_optimal_infeasible = 0
+    while hi - lo > 1:
+        mid = (lo + hi) // 2
+        r = opt.solve_k1(models, gamma, p1, mid)
+        if r.ok:
+            hi, best = mid, r
+            if not reference.solve_k1(models, gamma, p1, mid).ok:
+                n_claimed_optimal_infeasible += 1
+        else:
+            lo = mid
+    out = {"eps": eps, "max_iter": max_iter, "k1_star": None, "objective_rel_error": None,
+           "max_violation": None,
+           "infeasible_lps_called_optimal": n_claimed_optimal_infeasible}
+    if best is None:
+        return out
+    out["k1_star"] = best.k1
+    ref = reference.solve_k1(models, gamma, p1, best.k1)
+    if ref.ok:
+        out["objective_rel_error"] = _rel(best.objective, ref.objective)
+    data = opt.prepare(models, gamma, p1)
+    inst = opt.structure(best.k1, data.orders).instance(data)
+    m_c = best.k1 - cfg.n_contact
+    x = inst.standard_x(best.command, best.pressure_bar, best.slip[best.k1:],
+                        best.position[: m_c + 1])
+    out["max_violation"] = inst.max_violation(x)
+    return out
+
+
+def run_solver_benchmark(repeats: int = 20, quick: bool = False) -> dict:
+    """Time the low level per solver and variant; return the ``bench.json`` keys.
+
+    Parameters
+    ----------
+    repeats : int
+        Full bisections per timed variant (the median is reported). OSQP and the rebuild
+        variants use ``max(3, repeats // 4)`` (each takes seconds); ``quick`` uses 3 for all.
+    quick : bool
+        A fast smoke run (CI): 3 repeats everywhere.
+
+    Returns
+    -------
+    dict
+        Times in ms (medians of whole bisections), sizes, ratios, K1* per solver and the
+        OSQP diagnosis; see the module docstring.
+    """
+    n_rep = 3 if quick else max(int(repeats), 1)
+    n_slow = 3 if quick else max(3, n_rep // 4)
+    cfg = LowLevelConfig()
+    models, gamma, p1 = reference_models(), REFERENCE_GAMMA, REFERENCE_P1_BAR
+    nominal = [(models, gamma, p1)]
+    out: dict = {"solver_benchmark_config": {
+        "repeats": n_rep, "repeats_slow_variants": n_slow, "k2_star": cfg.k2_star,
+        "k1_bracket": [cfg.k1_min, cfg.k1_max], "n_contact": cfg.n_contact,
+        "sample_time_s": cfg.sample_time_s,
+    }}
+
+    # The cold floor: direct HiGHS, nominal problem.
+    direct = LowLevelOptimizer(cfg.replace(path="direct"))
+    direct.solve(models, gamma, p1)  # builds the structures (assembly once)
+    t_direct, r_direct = _timed_runs(direct, nominal * n_rep)
+    ref = r_direct[-1]
+    out["bisection_direct_ms"] = _median_ms(t_direct)
+    out["k1_star"] = {"HIGHS_direct": ref.k1}
+    out["n_lps_per_bisection"] = ref.n_lps
+    hi_objs = {c.k1: c.objective for c in ref.candidates if c.status == OPTIMAL}
+
+    # cvxpy DPP, one compiled problem per K1; and rebuilt for every LP.
+    out["bisection_ms"], out["bisection_first_call_ms"] = {}, {}
+    out["bisection_rebuild_ms"], out["bisection_status"] = {}, {}
+    cand = {}
+    for solver in ("CLARABEL", "HIGHS", "OSQP"):
+        opt = LowLevelOptimizer(cfg.replace(solver=solver, path="cvxpy"))
+        t_first, _ = _timed_runs(opt, nominal)
+        reps = n_slow if solver == "OSQP" else n_rep
+        t_dpp, r_dpp = _timed_runs(opt, nominal * reps)
+        out["bisection_first_call_ms"][solver] = _median_ms(t_first)
+        out["bisection_ms"][solver] = _median_ms(t_dpp)
+        out["bisection_status"][solver] = r_dpp[-1].status
+        out["k1_star"][solver] = r_dpp[-1].k1
+        cand[solver] = r_dpp[-1]
+        rebuild = LowLevelOptimizer(cfg.replace(solver=solver, path="cvxpy_rebuild"))
+        t_reb, _ = _timed_runs(rebuild, nominal * n_slow)
+        out["bisection_rebuild_ms"][solver] = _median_ms(t_reb)
+
+    # Clarabel vs HiGHS: every candidate both solved to optimality.
+    diffs = []
+    for solver in ("CLARABEL", "HIGHS"):
+        for c in cand[solver].candidates:
+            if c.status == OPTIMAL and c.k1 in hi_objs:
+                diffs.append((solver, c.k1, _rel(c.objective, hi_objs[c.k1])))
+    c_objs = {c.k1: c.objective for c in cand["CLARABEL"].candidates if c.status == OPTIMAL}
+    h_objs = {c.k1: c.objective for c in cand["HIGHS"].candidates if c.status == OPTIMAL}
+    common = sorted(set(c_objs) & set(h_objs))
+    out["objective_rel_diff"] = max((_rel(c_objs[k], h_objs[k]) for k in common), default=None)
+    out["objective_rel_diff_vs_direct"] = max((d for _, _, d in diffs), default=None)
+    out["clarabel_highs_same_k1"] = cand["CLARABEL"].k1 == cand["HIGHS"].k1 == ref.k1
+
+    # OSQP: what the checked path says, and what a naive caller would get.
+    osqp = cand["OSQP"]
+    naive = [_naive_osqp_bisection(cfg, models, gamma, p1, eps, it, direct)
+             for eps, it in ((1e-3, 4000), (cfg.osqp_eps, cfg.osqp_max_iter))]
+    for n in naive:
+        n["k1_error"] = None if n["k1_star"] is None else n["k1_star"] - ref.k1
+    out["osqp"] = {"status": osqp.status, "message": osqp.message, "naive": naive}
+
+    # The warm path over a simulated campaign, against the cold floor on the same sequence.
+    seq = campaign_sequence(n_rep + 1, seed=1)
+    warm = LowLevelOptimizer(cfg)  # the default: HIGHS, path auto -> warm
+    cold = LowLevelOptimizer(cfg.replace(path="direct"))
+    cold.solve(*seq[0])  # structures built for both (assembly is not timed)
+    t_w_first, _ = _timed_runs(warm, seq[:1])
+    t_warm, r_warm = _timed_runs(warm, seq[1:])
+    t_cold, r_cold = _timed_runs(cold, seq[1:])
+    out["default_path"] = warm.config.resolved_path
+    out["default_solver"] = warm.config.solver_name
+    out["bisection_warm_ms"] = _median_ms(t_warm)
+    out["bisection_warm_first_call_ms"] = _median_ms(t_w_first)
+    out["bisection_cold_campaign_ms"] = _median_ms(t_cold)
+    out["warm_over_cold"] = out["bisection_warm_ms"] / out["bisection_cold_campaign_ms"]
+    out["warm_same_k1"] = all(w.k1 == c.k1 for w, c in zip(r_warm, r_cold, strict=True))
+    out["warm_objective_rel_diff"] = max(
+        _rel(w.objective, c.objective) for w, c in zip(r_warm, r_cold, strict=True)
+    )
+    out["campaign_k1_star_range"] = [min(r.k1 for r in r_cold), max(r.k1 for r in r_cold)]
+    out["default_over_direct"] = out["bisection_warm_ms"] / out["bisection_direct_ms"]
+    out["default_over_rebuild"] = {
+        s: out["bisection_warm_ms"] / out["bisection_rebuild_ms"][s]
+        for s in ("CLARABEL", "HIGHS")
+    }
+    out["dpp_over_direct"] = {
+        s: out["bisection_ms"][s] / out["bisection_direct_ms"] for s in ("CLARABEL", "HIGHS")
+    }
+
+    # Size at the default horizon and the engagement's physical duration.
+    size = direct.problem_size(ref.k1, direct.prepare(models, gamma, p1).orders)
+    out["n_variables"] = size["n_variables"]
+    out["n_constraints"] = size["n_constraints"]
+    out["nnz"] = size["nnz"]
+    out["horizon_samples"] = size["horizon"]
+    duration = size["horizon"] * cfg.sample_time_s
+    out["engagement_duration_s"] = duration
+    out["bisection_over_engagement"] = 1e-3 * out["bisection_warm_ms"] / duration
+    out["direct_over_engagement"] = 1e-3 * out["bisection_direct_ms"] / duration
+    return out
+
+
+def _fmt(v) -> str:
+    if v is None:
+        return "-"
+    if isinstance(v, float):
+        return f"{v:.3g}" if abs(v) < 1e-2 or abs(v) >= 1e4 else f"{v:.2f}"
+    return str(v)
+
+
+def format_table(results: dict) -> str:
+    """A plain-text table of :func:`run_solver_benchmark`'s results."""
+    lines = ["low-level solver benchmark (median ms per full bisection)", ""]
+    lines.append(f"{'variant':<34}{'CLARABEL':>12}{'HIGHS':>12}{'OSQP':>12}")
+    for key, label in (("bisection_ms", "cvxpy DPP, compiled per K1"),
+                       ("bisection_rebuild_ms", "cvxpy rebuilt per LP"),
+                       ("bisection_first_call_ms", "cvxpy first call (compiles)")):
+        row = results.get(key, {})
+        lines.append(f"{label:<34}" + "".join(f"{_fmt(row.get(s)):>12}"
+                                               for s in ("CLARABEL", "HIGHS", "OSQP")))
+    st = results.get("bisection_status", {})
+    lines.append(f"{'status':<34}" + "".join(f"{_fmt(st.get(s)):>12}"
+                                           for s in ("CLARABEL", "HIGHS", "OSQP")))
+    k1 = results.get("k1_star", {})
+    lines.append(f"{'K1*':<34}" + "".join(f"{_fmt(k1.get(s)):>12}"
+                                        for s in ("CLARABEL", "HIGHS", "OSQP")))
+    lines.append("")
+    rows = [
+        ("direct HiGHS, cold (floor)", results.get("bisection_direct_ms")),
+        ("warm HiGHS over a campaign (default)", results.get("bisection_warm_ms")),
+        ("cold direct, same campaign", results.get("bisection_cold_campaign_ms")),
+        ("warm / cold", results.get("warm_over_cold")),
+        ("default / direct floor", results.get("default_over_direct")),
+        ("CLARABEL-HIGHS objective rel diff", results.get("objective_rel_diff")),
+        ("warm-cold objective rel diff", results.get("warm_objective_rel_diff")),
+        ("LPs per bisection", results.get("n_lps_per_bisection")),
+        ("LP size at K1* (cols x rows, nnz)",
+         f"{results.get('n_variables')} x {results.get('n_constraints')}, {results.get('nnz')}"),
+        ("engagement duration s", results.get("engagement_duration_s")),
+        ("bisection / engagement duration", results.get("bisection_over_engagement")),
+    ]
+    for label, v in rows:
+        lines.append(f"{label:<40}{_fmt(v):>14}")
+    osqp = results.get("osqp")
+    if osqp:
+        lines.append("")
+        lines.append(f"OSQP: {osqp.get('status')}: {osqp.get('message')}")
+        for n in osqp.get("naive", []):
+            lines.append(
+                f"OSQP unchecked, eps {n['eps']:g}: K1* {_fmt(n['k1_star'])} (error "
+                f"{_fmt(n['k1_error'])}), objective rel error {_fmt(n['objective_rel_error'])}, "
+                f"max row violation {_fmt(n['max_violation'])}, infeasible LPs called optimal "
+                f"{n['infeasible_lps_called_optimal']}"
+            )
+    return "\n".join(lines)
+
+
+if __name__ == "__main__":  # pragma: no cover
+    import json
+    import sys
+
+    res = run_solver_benchmark(quick="--quick" in sys.argv)
+    print(format_table(res))
+    print(json.dumps(res, indent=1, default=str))
