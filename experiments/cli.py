@@ -1,23 +1,113 @@
-"""The ``clutch-ilc`` command line."""
+"""The ``clutch-ilc`` command line: engage, campaign, sweep, valve, bench, report."""
 
 from __future__ import annotations
 
 import argparse
+import logging
+import math
 import sys
+from pathlib import Path
+
+log = logging.getLogger("clutch_ilc")
+
+
+class _Parser(argparse.ArgumentParser):
+    """An argument parser whose errors are one line naming the bad value."""
+
+    def error(self, message: str):  # noqa: D401 - argparse API
+        self.exit(2, f"clutch-ilc: error: {message}\n")
+
+
+def _finite(name: str, lo: float | None = None, hi: float | None = None, strict=False):
+    def parse(text: str) -> float:
+        try:
+            v = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name} must be a number, got {text!r}") from None
+        if not math.isfinite(v):
+            raise argparse.ArgumentTypeError(f"{name} must be finite, got {text!r}")
+        if lo is not None and (v <= lo if strict else v < lo):
+            raise argparse.ArgumentTypeError(
+                f"{name} must be {'>' if strict else '>='} {lo}, got {text!r}")
+        if hi is not None and v > hi:
+            raise argparse.ArgumentTypeError(f"{name} must be <= {hi}, got {text!r}")
+        return v
+    return parse
+
+
+def _positive_int(name: str):
+    def parse(text: str) -> int:
+        try:
+            v = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(
+                f"{name} must be a positive integer, got {text!r}") from None
+        if v < 1:
+            raise argparse.ArgumentTypeError(f"{name} must be a positive integer, got {text!r}")
+        return v
+    return parse
+
+
+def _int(name: str):
+    def parse(text: str) -> int:
+        try:
+            return int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name} must be an integer, got {text!r}") from None
+    return parse
+
+
+def _add_plant_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--temperature", type=_finite("--temperature", -30.0, 150.0), default=40.0,
+                   help="oil temperature, deg C (default 40)")
+    p.add_argument("--inertia", type=_finite("--inertia", 0.0, strict=True), default=8.4,
+                   help="output inertia, kg m2 (default 8.4)")
+    p.add_argument("--seed", type=_int("--seed"), default=0, help="random seed (default 0)")
+    p.add_argument("--config", type=Path, default=None, help="TOML configuration file")
 
 
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of ``clutch-ilc``."""
-    parser = argparse.ArgumentParser(prog="clutch-ilc", description=__doc__)
-    parser.add_subparsers(dest="command", required=True)
+    parser = _Parser(prog="clutch-ilc", description=__doc__)
+    parser.add_argument("-v", "--verbose", action="store_true", help="log details")
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+
+    p = sub.add_parser("engage", help="one open-loop engagement on the simulated bench")
+    p.add_argument("--profile", choices=("step", "ramp", "file"), default="ramp")
+    p.add_argument("--file", type=Path, default=None, help="command file for --profile file")
+    p.add_argument("--kind", choices=("current", "pressure"), default="current",
+                   help="command kind of --profile file (pressure uses the compound loop)")
+    p.add_argument("--command-sample-time", type=_finite("--command-sample-time", 0.0,
+                                                         strict=True),
+                   default=0.01, help="sample time of the command, s (default 0.01)")
+    p.add_argument("--out", type=Path, required=True, help="output folder")
+    _add_plant_options(p)
+
+    p = sub.add_parser("bench", help="benchmarks: solver timing, simulator and estimator speed")
+    p.add_argument("--out", type=Path, required=True, help="output folder (bench.json)")
+    p.add_argument("--repeats", type=_positive_int("--repeats"), default=20)
+    p.add_argument("--quick", action="store_true", help="fewer repeats, for a smoke test")
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``clutch-ilc`` console script."""
     parser = build_parser()
-    parser.parse_args(argv)
-    return 0
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
+                        format="%(levelname)s %(name)s: %(message)s")
+    try:
+        if args.command == "engage":
+            from experiments.engage import run_engage
+            return run_engage(args)
+        if args.command == "bench":
+            from benchmarks.run import run_bench
+            return run_bench(args)
+    except ValueError as exc:
+        print(f"clutch-ilc: error: {exc}", file=sys.stderr)
+        return 2
+    parser.error(f"unknown command {args.command!r}")
+    return 2
 
 
 if __name__ == "__main__":

@@ -160,7 +160,7 @@ class BenchConfig:
     static_friction_peak: float = _p(
         1.15, "-", "DES", "Static over kinetic friction at zero slip (Modelica peak).")
     drag_film_min_m: float = _p(
-        5.0e-5, "m", "DES", "Smallest oil film per surface in the drag-torque model.")
+        1.5e-4, "m", "DES", "Smallest oil film per surface in the drag-torque model.")
 
     # --- sensors and integration -----------------------------------------------------
     sample_time_s: float = _p(0.001, "s", "ILC", "Sensor sample time (1 kHz).")

@@ -1,0 +1,50 @@
+"""``clutch-ilc bench``: run the benchmarks, write ``bench.json`` and print a table."""
+
+from __future__ import annotations
+
+import argparse
+import platform
+import time
+
+from experiments.results import save_json
+
+
+def _table(results: dict) -> str:
+    lines = []
+    for key, value in results.items():
+        if isinstance(value, dict):
+            inner = ", ".join(f"{k}={_fmt(v)}" for k, v in value.items())
+            lines.append(f"{key:32s} {inner}")
+        else:
+            lines.append(f"{key:32s} {_fmt(value)}")
+    return "\n".join(lines)
+
+
+def _fmt(v) -> str:
+    if isinstance(v, float):
+        return f"{v:.4g}"
+    return str(v)
+
+
+def run_bench(args: argparse.Namespace) -> int:
+    """Run the simulator, estimator and solver benchmarks and write ``DIR/bench.json``."""
+    from benchmarks.estimator import run_estimator_benchmark
+    from benchmarks.simulator import run_simulator_benchmark
+    from benchmarks.solver import format_table, run_solver_benchmark
+
+    repeats = 3 if args.quick else args.repeats
+    t0 = time.perf_counter()
+    results: dict = {"machine": platform.platform(), "python": platform.python_version(),
+                     "repeats": repeats}
+    results.update(run_simulator_benchmark(repeats=repeats))
+    results.update(run_estimator_benchmark(repeats=repeats))
+    solver = run_solver_benchmark(repeats=repeats, quick=args.quick)
+    results.update(solver)
+    results["bench_wall_s"] = time.perf_counter() - t0
+    args.out.mkdir(parents=True, exist_ok=True)
+    save_json(args.out / "bench.json", results)
+    print(format_table(solver))
+    print()
+    print(_table({k: v for k, v in results.items() if k not in solver}))
+    print(f"\nwritten {args.out / 'bench.json'}")
+    return 0

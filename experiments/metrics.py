@@ -1,0 +1,77 @@
+"""Engagement quality metrics, from the simulator's true signals (evaluation only).
+
+Plain functions over an :class:`~plant.interface.Engagement`. The controller never calls
+these: they read ``Engagement.truth``.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from scipy import signal
+
+from plant.interface import Engagement
+
+SYNC_SLIP = 0.01
+"""Slip below which the clutch counts as synchronised (DESIGN.md)."""
+
+JERK_FILTER_HZ = 10.0
+"""Bandwidth at which the output jerk is evaluated, Hz.
+
+The simulated driveline is rigid, so the output acceleration steps at lock-up and the raw
+derivative would depend only on the sample rate. Comfort is judged on low-passed
+acceleration (ISO 2631-1 weights whole-body vibration mostly below 10 Hz; drivelines
+filter the torque the same way), so the jerk is the derivative of the true acceleration
+after a zero-phase 2nd-order Butterworth low pass at this frequency.
+"""
+
+
+def _first_command_time(e: Engagement) -> float:
+    nz = np.flatnonzero(np.asarray(e.command) > 0.0)
+    return float(nz[0] * e.command_sample_time_s) if nz.size else math.nan
+
+
+def engagement_time_s(e: Engagement, sync_slip: float = SYNC_SLIP) -> float:
+    """Time from the first non-zero command until the true slip stays below ``sync_slip``.
+
+    Returns NaN when the clutch has not synchronised for good by the end of the record.
+    """
+    tr = _truth(e)
+    above = np.flatnonzero(tr.slip >= sync_slip)
+    if above.size == 0:
+        k = 0
+    elif above[-1] == tr.slip.size - 1:
+        return math.nan
+    else:
+        k = above[-1] + 1
+    return float(tr.t[k] - _first_command_time(e))
+
+
+def jerk_rad_s3(e: Engagement, cutoff_hz: float = JERK_FILTER_HZ) -> np.ndarray:
+    """Output shaft jerk d(alpha_out)/dt, rad/s^3, at the evaluation bandwidth ``cutoff_hz``."""
+    tr = _truth(e)
+    dt = float(tr.t[1] - tr.t[0])
+    alpha = np.asarray(tr.accel_out_rad_s2, dtype=float)
+    if cutoff_hz and cutoff_hz < 0.5 / dt:
+        b, a = signal.butter(2, cutoff_hz, fs=1.0 / dt)
+        # the output is at rest before the engagement: pad with its initial value
+        alpha = signal.filtfilt(b, a, alpha, padtype="constant",
+                                padlen=min(300, alpha.size - 1))
+    return np.gradient(alpha, dt)
+
+
+def max_abs_jerk(e: Engagement, cutoff_hz: float = JERK_FILTER_HZ) -> float:
+    """Largest |jerk| of the output shaft after contact, rad/s^3 (NaN without contact)."""
+    tr = _truth(e)
+    if not math.isfinite(tr.contact_time_s):
+        return math.nan
+    jerk = jerk_rad_s3(e, cutoff_hz)
+    after = tr.t >= tr.contact_time_s
+    return float(np.max(np.abs(jerk[after]))) if after.any() else math.nan
+
+
+def _truth(e: Engagement):
+    if e.truth is None:
+        raise ValueError("this engagement has no ground truth (a real bench): metrics need it")
+    return e.truth

@@ -1,0 +1,55 @@
+"""Open-loop command profiles: the plain fill pulse + ramp a calibration engineer starts from."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+
+def fill_ramp_profile(*, fill_level: float = 1.2, fill_s: float = 0.15,
+                      hold_level: float = 0.3, hold_s: float = 0.05,
+                      ramp_to: float = 0.9, ramp_s: float = 1.2,
+                      end_level: float = 1.2, end_s: float = 0.4,
+                      sample_time_s: float = 0.01) -> np.ndarray:
+    """Fill pulse, low hold, linear ramp, then full command to clamp the clutch.
+
+    Levels are in command units (A for a current command, bar for a pressure command);
+    durations in s. Returns one value per ``sample_time_s``.
+    """
+    def n(d: float) -> int:
+        if d < 0:
+            raise ValueError(f"durations must be >= 0, got {d}")
+        return int(round(d / sample_time_s))
+
+    return np.concatenate([
+        np.full(n(fill_s), fill_level), np.full(n(hold_s), hold_level),
+        np.linspace(hold_level, ramp_to, n(ramp_s)), np.full(n(end_s), end_level)])
+
+
+def step_profile(*, level: float = 0.6, duration_s: float = 2.0,
+                 sample_time_s: float = 0.01) -> np.ndarray:
+    """A constant command from t = 0 (a current or pressure step)."""
+    return np.full(int(round(duration_s / sample_time_s)), level)
+
+
+def load_profile(path: str | Path) -> np.ndarray:
+    """Read a command from ``.npy`` or a text/CSV file with one value per line.
+
+    Raises ``ValueError`` naming the file if it is missing or not a column of numbers.
+    """
+    path = Path(path)
+    if not path.exists():
+        raise ValueError(f"profile file not found: {path}")
+    try:
+        if path.suffix == ".npy":
+            values = np.load(path)
+        else:
+            values = np.loadtxt(path, delimiter="," if path.suffix == ".csv" else None,
+                                ndmin=1)
+    except (ValueError, OSError) as exc:
+        raise ValueError(f"profile file {path} is not a column of numbers: {exc}") from exc
+    values = np.asarray(values, dtype=float)
+    if values.ndim != 1 or values.size == 0:
+        raise ValueError(f"profile file {path} must hold one column of numbers")
+    return values
