@@ -1,1 +1,36 @@
-"""Identification: output-error models, the batch recursive OE estimator, valve hysteresis."""
+"""Identification: output-error models, the batch recursive OE estimator, valve hysteresis.
+
+Public API (DESIGN.md, "Identification API")::
+
+    from identification import OutputErrorModel, BatchRecursiveOE
+    m = OutputErrorModel(b=[...], f=[...], nk=1)   # y(k) = B(q)/F(q) u(k-nk)
+    y = m.simulate(u)                              # zero initial conditions
+    est = BatchRecursiveOE(nb=3, nf=3, nk=1)
+    m = est.update(u, y)                           # one batch; returns the new model
+
+Modules: :mod:`identification.oe_model` (the model, :func:`nrmse_fit`),
+:mod:`identification.estimator` (the estimator), :mod:`identification.segments` (cutting an
+engagement into the filling / slip segments the three models are estimated from).
+"""
+
+from .estimator import BatchRecursiveOE, UpdateReport
+from .oe_model import OutputErrorModel, nrmse_fit
+from .segments import (
+    EngagementSegments,
+    Segment,
+    block_average,
+    contact_index_from_time,
+    split_engagement,
+)
+
+__all__ = [
+    "BatchRecursiveOE",
+    "EngagementSegments",
+    "OutputErrorModel",
+    "Segment",
+    "UpdateReport",
+    "block_average",
+    "contact_index_from_time",
+    "nrmse_fit",
+    "split_engagement",
+]

@@ -1,0 +1,730 @@
+"""Batch recursive output-error estimation (core paper, section IV).
+
+After every engagement the high level re-estimates each of its three models (filling-phase
+pressure, slip-phase pressure, slip) from that engagement's batch of data, starting from and
+weighted toward the previous model. :class:`BatchRecursiveOE` does this for one model.
+
+Algorithm
+---------
+Parameters ``theta = [b_0 .. b_{nb-1}, f_1 .. f_nf (, offset)]``. The estimator carries, from
+batch to batch, the estimate ``theta_{j-1}`` and its information matrix ``R_{j-1} = P_{j-1}^{-1}``
+(``P`` is the parameter covariance divided by the noise variance, as in recursive least
+squares). For batch ``j`` with data ``(u, y)`` it minimises
+
+.. math::
+
+    V_j(\\theta) = (\\theta - \\theta_{j-1})^T \\bar R\\, (\\theta - \\theta_{j-1})
+                 + \\sum_k \\bigl(y(k) - \\hat y(k, \\theta)\\bigr)^2,
+    \\qquad \\bar R = \\lambda R_{j-1} + (1 - \\lambda) R_0,
+
+where ``yhat(k, theta)`` is the free-run (output-error) simulation of the batch and ``lambda``
+the forgetting factor (per batch). It does so with several passes over the batch ("many
+consecutive parameter updates per batch"). Each pass
+
+1. simulates the model at the current iterate ``theta_i``, giving ``yhat`` and the residuals;
+2. builds the filtered regressors of the recursive prediction-error method for OE models,
+   ``psi(k) = phi(k) / F_i(q)`` with ``phi(k) = [u(k-nk) .. u(k-nk-nb+1), -yhat(k-1) ..
+   -yhat(k-nf)]`` (deviations; ``psi = -d eps / d theta``), or ``psi = phi`` for the
+   pseudo-linear regression (``regressor="pseudo-linear"``);
+3. computes the parameter update that one sweep of the recursive least-squares recursion
+   ``P <- P - P psi psi^T P / (1 + psi^T P psi)``, ``theta <- theta + P psi eps``, started from
+   ``(theta_{j-1}, Rbar^{-1})`` over the linearised batch, would give. The sweep is evaluated
+   in closed (square-root, QR) form, which is exact and far cheaper than looping over samples;
+4. projects a step that would put a pole of ``F`` outside ``stability_radius`` back inside
+   (poles reflected / pulled onto the radius) and accepts it only if ``V_j`` decreases;
+   otherwise it damps the step (Levenberg-Marquardt) and retries.
+
+This is a Gauss-Newton iteration on ``V_j``: with noise-free data from a model of the right
+structure it converges to the true parameters; with one batch and a weak prior it converges to
+the batch nonlinear least-squares OE fit. The new information matrix is
+``R_j = Rbar + sum psi psi^T`` at the final estimate. ``lambda = 1`` keeps all past batches;
+``lambda < 1`` forgets them geometrically (memory about ``1 / (1 - lambda)`` batches), and the
+``(1 - lambda) R_0`` term stops the covariance from winding up in directions the data do not
+excite.
+
+Guarantees
+----------
+* The returned ``F`` always has all poles within ``stability_radius``: every step is checked,
+  an unstable initial model or ARX start is projected (poles reflected / pulled inside) and
+  the reason is logged on the ``"identification"`` logger.
+* ``V_j`` never increases, so the batch fit never gets worse than the previous model's; a
+  candidate that would still fit worse (or is not finite) is refused and the previous model is
+  kept, with the reason in :attr:`BatchRecursiveOE.last_report`.
+* User mistakes (NaN/inf, lengths that differ, too short a batch, wrong ``y_past`` /
+  ``u_past`` shapes) raise ``ValueError``; a batch that carries no information (constant
+  input, constant output) is refused with a logged warning and ``accepted=False``.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+from scipy import linalg, signal
+
+from .oe_model import ArrayLike, OutputErrorModel, _as_1d_finite, _past, nrmse_fit
+
+__all__ = ["BatchRecursiveOE", "UpdateReport"]
+
+logger = logging.getLogger("identification")
+
+#: ARX + Steiglitz-McBride iterations used to start the first batch without a model
+_START_ITERATIONS = 10
+#: damping increases tried per pass before the passes stop
+_MAX_DAMPING_TRIES = 20
+#: Levenberg-Marquardt damping (relative to unit-scaled columns) regarded as Gauss-Newton
+_MU_GAUSS_NEWTON = 1e-6
+
+OffsetMode = Literal["fixed", "input", "output"]
+RegressorMode = Literal["filtered", "pseudo-linear"]
+
+
+@dataclass(frozen=True)
+class UpdateReport:
+    """What one :meth:`BatchRecursiveOE.update` did.
+
+    Attributes
+    ----------
+    model : OutputErrorModel
+        The model in force after the update (the previous one if the update was refused).
+    accepted : bool
+        True if the batch was used (estimate and covariance updated).
+    reason : str
+        Human-readable outcome: why it was accepted, shortened, projected or refused.
+    fit_before_pct : float
+        NRMSE fit (%) of the previous model on the batch (NaN for the very first batch
+        without an initial model).
+    fit_after_pct : float
+        NRMSE fit (%) of the returned model on the batch.
+    candidate_fit_pct : float
+        NRMSE fit (%) of the estimate the passes produced (equals ``fit_after_pct`` when
+        accepted; NaN when no estimate was computed).
+    n_samples : int
+        Batch length.
+    passes : int
+        Parameter updates made (passes that decreased the cost).
+    evaluations : int
+        Simulations of the batch (including rejected, damped trial steps).
+    cost_before, cost_after : float
+        ``V_j`` at the start and at the end of the passes.
+    projected : bool
+        True if a model (the starting model or a trial step) had a pole outside the stability
+        radius and was projected back inside.
+    adaptation_enabled : bool
+        Whether adaptation was enabled for this batch.
+    """
+
+    model: OutputErrorModel
+    accepted: bool
+    reason: str
+    fit_before_pct: float
+    fit_after_pct: float
+    candidate_fit_pct: float
+    n_samples: int
+    passes: int
+    evaluations: int
+    cost_before: float
+    cost_after: float
+    projected: bool
+    adaptation_enabled: bool
+
+
+def _max_pole_abs(f: np.ndarray) -> float:
+    """Largest pole magnitude of ``1 + f[0] q^-1 + ...``."""
+    if f.size == 0:
+        return 0.0
+    return float(np.max(np.abs(np.roots(np.concatenate([[1.0], f])))))
+
+
+class BatchRecursiveOE:
+    """Batch recursive output-error estimator of ``F(q)(y - y0) = B(q)(u(k-nk) - u0)``.
+
+    The analogue of MATLAB's ``recursiveOE`` fed a whole batch per call, with several
+    parameter updates per batch; see the module docstring for the algorithm.
+
+    Parameters
+    ----------
+    nb, nf, nk : int
+        Model structure (as MATLAB's ``oe(data, [nb nf nk])``): ``nb >= 1`` numerator
+        coefficients, ``nf >= 0`` denominator coefficients, ``nk >= 0`` samples of delay.
+    sample_time_s : float, default 1.0
+        Sample time of the data, s (stored in the models).
+    initial_model : OutputErrorModel, optional
+        Model to start from (its structure must match). Without it the first batch is
+        initialised by a least-squares ARX fit (projected to stability).
+    forgetting : float, default 0.9
+        Forgetting factor per batch, ``0 < forgetting <= 1``: the information of the previous
+        batches is multiplied by it before a new batch is used (1: remember everything).
+        Within a batch all samples weigh the same (a batch model must predict the whole
+        segment). A per-sample factor ``lambda_s`` over ``N`` samples corresponds to
+        ``lambda_s ** N``.
+    passes : int, default 50
+        Maximum number of parameter updates (passes over the batch) per batch; the passes stop
+        earlier when the relative cost decrease falls below ``tol``.
+    initial_covariance : float or array_like, default 1e4
+        ``P_0`` (scalar times identity, a diagonal, or a full matrix), in units of the noise
+        variance, as MATLAB's ``InitialParameterCovariance``. Large means a weak prior.
+    offset : {"fixed", "input", "output"}, default "fixed"
+        Which operating point to estimate: none (the offsets of ``initial_model`` or
+        ``u_offset`` / ``y_offset``), the input offset ``u_offset`` (dead-zone current,
+        kiss-point command), or the output offset ``y_offset``.
+    u_offset, y_offset : float, optional
+        Offsets when there is no ``initial_model`` (default 0): fixed values, or the
+        starting value of the estimated one.
+    stability_radius : float, default 0.999
+        All poles of the returned models satisfy ``|p| <= stability_radius < 1``.
+    enable_adaptation : bool, default True
+        False freezes the model (like ``recursiveOE``'s ``EnableAdaptation``): ``update``
+        only reports the fit. The attribute may be changed between batches.
+    regressor : {"filtered", "pseudo-linear"}, default "filtered"
+        ``psi = phi / F`` (recursive prediction error / Gauss-Newton) or ``psi = phi``
+        (pseudo-linear regression).
+    tol : float, default 1e-10
+        Relative cost decrease below which the passes stop.
+    min_samples : int, optional
+        Shortest batch accepted (default ``2 * number of parameters``).
+    """
+
+    def __init__(
+        self,
+        nb: int,
+        nf: int,
+        nk: int,
+        *,
+        sample_time_s: float = 1.0,
+        initial_model: OutputErrorModel | None = None,
+        forgetting: float = 0.9,
+        passes: int = 50,
+        initial_covariance: float | ArrayLike = 1e4,
+        offset: OffsetMode = "fixed",
+        u_offset: float | None = None,
+        y_offset: float | None = None,
+        stability_radius: float = 0.999,
+        enable_adaptation: bool = True,
+        regressor: RegressorMode = "filtered",
+        tol: float = 1e-10,
+        min_samples: int | None = None,
+    ) -> None:
+        for name, val, low in (("nb", nb, 1), ("nf", nf, 0), ("nk", nk, 0), ("passes", passes, 1)):
+            if isinstance(val, bool) or int(val) != val or val < low:
+                raise ValueError(f"{name} must be an integer >= {low}, got {val!r}")
+        self.nb, self.nf, self.nk = int(nb), int(nf), int(nk)
+        if not (0.0 < forgetting <= 1.0):
+            raise ValueError(f"forgetting must be in (0, 1], got {forgetting!r}")
+        if not (0.0 < stability_radius < 1.0):
+            raise ValueError(f"stability_radius must be in (0, 1), got {stability_radius!r}")
+        if offset not in ("fixed", "input", "output"):
+            raise ValueError(f"offset must be 'fixed', 'input' or 'output', got {offset!r}")
+        if regressor not in ("filtered", "pseudo-linear"):
+            raise ValueError(f"regressor must be 'filtered' or 'pseudo-linear', got {regressor!r}")
+        if not (np.isfinite(sample_time_s) and sample_time_s > 0):
+            raise ValueError(f"sample_time_s must be positive and finite, got {sample_time_s!r}")
+        if not (tol >= 0):
+            raise ValueError(f"tol must be >= 0, got {tol!r}")
+        self.sample_time_s = float(sample_time_s)
+        self.forgetting = float(forgetting)
+        self.passes = int(passes)
+        self.offset: OffsetMode = offset
+        self.stability_radius = float(stability_radius)
+        self.enable_adaptation = bool(enable_adaptation)
+        self.regressor: RegressorMode = regressor
+        self.tol = float(tol)
+        self.n_params = self.nb + self.nf + (0 if offset == "fixed" else 1)
+        self.min_samples = 2 * self.n_params if min_samples is None else int(min_samples)
+        if self.min_samples < self.n_params:
+            raise ValueError(f"min_samples must be >= the number of parameters "
+                             f"{self.n_params}, got {min_samples!r}")
+
+        p0 = np.asarray(initial_covariance, dtype=float)
+        if p0.ndim == 0:
+            p0 = np.eye(self.n_params) * float(p0)
+        elif p0.ndim == 1:
+            p0 = np.diag(p0)
+        if p0.shape != (self.n_params, self.n_params) or not np.all(np.isfinite(p0)):
+            raise ValueError(f"initial_covariance must be a positive scalar, {self.n_params} "
+                             f"diagonal values or a {self.n_params}x{self.n_params} matrix")
+        try:
+            self._info0 = linalg.cho_solve(linalg.cho_factor(p0), np.eye(self.n_params))
+        except linalg.LinAlgError as exc:
+            raise ValueError("initial_covariance must be symmetric positive definite") from exc
+        self._info0 = 0.5 * (self._info0 + self._info0.T)
+
+        self._model: OutputErrorModel | None = None
+        self._info: np.ndarray | None = None
+        self._noise_var = float("nan")
+        self.history: list[UpdateReport] = []
+        self.last_report: UpdateReport | None = None
+
+        if initial_model is not None:
+            if not isinstance(initial_model, OutputErrorModel):
+                raise ValueError("initial_model must be an OutputErrorModel")
+            if (initial_model.nb, initial_model.nf, initial_model.nk) != (nb, nf, nk):
+                raise ValueError(
+                    f"initial_model has structure nb={initial_model.nb}, nf={initial_model.nf}, "
+                    f"nk={initial_model.nk}; the estimator has nb={nb}, nf={nf}, nk={nk}")
+            for name, val, mval in (("u_offset", u_offset, initial_model.u_offset),
+                                    ("y_offset", y_offset, initial_model.y_offset)):
+                if val is not None and val != mval:
+                    raise ValueError(f"{name}={val!r} conflicts with initial_model.{name}={mval!r}")
+            model = initial_model.replace(sample_time_s=self.sample_time_s)
+            stable = model.stabilized(self.stability_radius)
+            if stable is not model:
+                logger.warning("initial model has a pole at |p| = %.6g outside the stability "
+                               "radius %.6g; poles projected inside",
+                               float(np.max(np.abs(model.poles))), self.stability_radius)
+            self._model = stable
+            self._info = self._info0.copy()
+            self._u0 = stable.u_offset
+            self._y0 = stable.y_offset
+            self._offset_given = True
+        else:
+            self._u0 = 0.0 if u_offset is None else float(u_offset)
+            self._y0 = 0.0 if y_offset is None else float(y_offset)
+            self._offset_given = {"input": u_offset is not None,
+                                  "output": y_offset is not None}.get(offset, True)
+            for name, val in (("u_offset", self._u0), ("y_offset", self._y0)):
+                if not np.isfinite(val):
+                    raise ValueError(f"{name} must be finite, got {val!r}")
+
+    # ------------------------------------------------------------------ public state
+    @property
+    def model(self) -> OutputErrorModel | None:
+        """The current model (None before the first batch without an initial model)."""
+        return self._model
+
+    @property
+    def models(self) -> list[OutputErrorModel]:
+        """The model after each update, oldest first."""
+        return [r.model for r in self.history]
+
+    @property
+    def parameters(self) -> np.ndarray | None:
+        """Current ``theta = [b, f(, offset)]``."""
+        return None if self._model is None else self._theta_of(self._model)
+
+    @property
+    def covariance(self) -> np.ndarray | None:
+        """``P = R^{-1}`` carried to the next batch (covariance / noise variance)."""
+        if self._info is None:
+            return None
+        return np.linalg.inv(self._info)
+
+    @property
+    def noise_variance(self) -> float:
+        """Residual variance ``SSE / (N - n_params)`` of the last accepted batch."""
+        return self._noise_var
+
+    @property
+    def parameter_covariance(self) -> np.ndarray | None:
+        """Estimated covariance of ``theta``: ``noise_variance * P``."""
+        p = self.covariance
+        return None if p is None else self._noise_var * p
+
+    # ------------------------------------------------------------------ parametrisation
+    def _theta_of(self, model: OutputErrorModel) -> np.ndarray:
+        parts = [model.b, model.f]
+        if self.offset == "input":
+            parts.append([model.u_offset])
+        elif self.offset == "output":
+            parts.append([model.y_offset])
+        return np.concatenate(parts).astype(float)
+
+    def _unpack(self, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray, float, float]:
+        b = theta[:self.nb]
+        f = theta[self.nb:self.nb + self.nf]
+        u0, y0 = self._u0, self._y0
+        if self.offset == "input":
+            u0 = float(theta[-1])
+        elif self.offset == "output":
+            y0 = float(theta[-1])
+        return b, f, u0, y0
+
+    def _model_of(self, theta: np.ndarray) -> OutputErrorModel:
+        b, f, u0, y0 = self._unpack(theta)
+        return OutputErrorModel(b.copy(), f.copy(), self.nk, sample_time_s=self.sample_time_s,
+                                u_offset=u0, y_offset=y0)
+
+    # ------------------------------------------------------------------ prediction
+    def _simulate(self, theta: np.ndarray, data: _Batch) -> np.ndarray:
+        """Free-run prediction (absolute) of the batch at ``theta``."""
+        b, f, u0, y0 = self._unpack(theta)
+        m = OutputErrorModel(b, f, self.nk, u_offset=u0, y_offset=y0)
+        num, den = m._num_den()
+        zi = m.state_from_past(data.y_past, data.u_past)
+        if m.order == 0:
+            return y0 + num[0] * (data.u - u0)
+        dy, _ = signal.lfilter(num, den, data.u - u0, zi=zi)
+        return dy + y0
+
+    def _jacobian(self, theta: np.ndarray, yhat: np.ndarray, data: _Batch) -> np.ndarray:
+        """``d yhat / d theta`` (filtered regressors), shape (N, n_params)."""
+        b, f, u0, y0 = self._unpack(theta)
+        n = data.n
+        m_u = self.nb + self.nk - 1
+        up = np.zeros(m_u) if data.u_past is None else _past(data.u_past, m_u, 0.0, "u_past") - u0
+        yp = np.zeros(self.nf) if data.y_past is None else _past(data.y_past, self.nf, 0.0,
+                                                                 "y_past") - y0
+        du = np.concatenate([up, data.u - u0])
+        dy = np.concatenate([yp, yhat - y0])
+        phi = np.empty((self.nb + self.nf, n))
+        for j in range(self.nb):
+            start = m_u - self.nk - j
+            phi[j] = du[start:start + n]
+        for i in range(1, self.nf + 1):
+            start = self.nf - i
+            phi[self.nb + i - 1] = -dy[start:start + n]
+        if self.regressor == "filtered" and self.nf:
+            phi = signal.lfilter([1.0], np.concatenate([[1.0], f]), phi, axis=1)
+        jac = np.empty((n, self.n_params))
+        jac[:, :self.nb + self.nf] = phi.T
+        if self.offset != "fixed":
+            # yhat is affine in the offset: the derivative is an exact difference
+            theta_1 = theta.copy()
+            theta_1[-1] += 1.0
+            jac[:, -1] = self._simulate(theta_1, data) - yhat
+        return jac
+
+    # ------------------------------------------------------------------ initialisation
+    def _start_models(self, data: _Batch) -> list[tuple[OutputErrorModel, bool]]:
+        """Starting models for the first batch: ARX, then Steiglitz-McBride iterations.
+
+        A least-squares ARX fit is biased by output noise, and Gauss-Newton from a biased
+        start can stall in a local minimum of the OE cost. Refitting the ARX equations on
+        data filtered by ``1 / F`` (Steiglitz-McBride) removes most of that bias. Every
+        candidate is projected inside the stability radius. Returned (with whether a
+        projection was needed): the candidate whose free-run simulation fits the batch best,
+        the ARX fit and the last Steiglitz-McBride iterate, without duplicates.
+        """
+        n, nb, nf, nk = data.n, self.nb, self.nf, self.nk
+        m_u = nb + nk - 1
+        affine = self.offset != "fixed" and not self._offset_given
+        past_known = not affine or (data.u_past is not None and data.y_past is not None)
+        uo, yo = (0.0, 0.0) if affine else (self._u0, self._y0)
+        if past_known:
+            # common time base from k = -lead; past values "at rest" are known deviations
+            lead = max(m_u, nf)
+            up = (np.zeros(m_u) if data.u_past is None else data.u_past - uo)
+            yp = (np.zeros(nf) if data.y_past is None else data.y_past - yo)
+            up = np.pad(up, (lead - m_u, 0), mode="edge") if up.size else np.zeros(lead)
+            yp = np.pad(yp, (lead - nf, 0), mode="edge") if yp.size else np.zeros(lead)
+            first = lead
+        else:
+            # the rest values are the unknown offsets: use only rows with measured regressors
+            lead = 0
+            up, yp = np.zeros(0), np.zeros(0)
+            first = max(m_u, nf)
+        du = np.concatenate([up, data.u - uo])
+        dy = np.concatenate([yp, data.y - yo])
+        ones = np.ones(du.size)
+        rows = np.arange(first, lead + n)
+        if rows.size < self.n_params:
+            rows = np.arange(max(m_u, nf), lead + n)
+
+        best: tuple[OutputErrorModel, bool] | None = None
+        best_sse = np.inf
+        tried: list[tuple[OutputErrorModel, bool]] = []
+        f_filter = np.zeros(0)
+        for _ in range(_START_ITERATIONS):
+            if f_filter.size:
+                den = np.concatenate([[1.0], f_filter])
+                duf, dyf, onef = (signal.lfilter([1.0], den, x) for x in (du, dy, ones))
+            else:
+                duf, dyf, onef = du, dy, ones
+            cols = [duf[rows - nk - j] for j in range(nb)]
+            cols += [-dyf[rows - i] for i in range(1, nf + 1)]
+            if affine:
+                cols.append(onef[rows])
+            sol = np.linalg.lstsq(np.column_stack(cols), dyf[rows], rcond=None)[0]
+            b, f = sol[:nb], sol[nb:nb + nf]
+            u0, y0 = self._u0, self._y0
+            if affine:
+                c = float(sol[-1])
+                b1, f1 = float(np.sum(b)), 1.0 + float(np.sum(f))
+                if self.offset == "input" and abs(b1) > 1e-12:
+                    u0 = (f1 * y0 - c) / b1
+                elif self.offset == "output" and abs(f1) > 1e-12:
+                    y0 = (c + b1 * u0) / f1
+            if not (np.all(np.isfinite(sol)) and np.isfinite(u0) and np.isfinite(y0)):
+                break
+            model = OutputErrorModel(b, f, nk, sample_time_s=self.sample_time_s,
+                                     u_offset=u0, y_offset=y0)
+            stable = model.stabilized(self.stability_radius)
+            yhat = self._simulate(self._theta_of(stable), data)
+            sse = float(np.sum((data.y - yhat) ** 2)) if np.all(np.isfinite(yhat)) else np.inf
+            tried.append((stable, stable is not model))
+            if best is None or sse < best_sse:
+                best, best_sse = tried[-1], sse
+            if f_filter.size and np.allclose(stable.f, f_filter, rtol=1e-9, atol=1e-12):
+                break
+            f_filter = np.asarray(stable.f)
+        if best is None:
+            raise ValueError("cannot initialise the model: the least-squares start is not finite")
+        starts = [best]
+        for cand in (tried[0], tried[-1]):
+            if not any(np.allclose(cand[0].f, s[0].f) and np.allclose(cand[0].b, s[0].b)
+                       for s in starts):
+                starts.append(cand)
+        if any(p for _, p in starts):
+            logger.info("identification: starting model(s) projected inside radius %.6g",
+                        self.stability_radius)
+        return starts
+
+    # ------------------------------------------------------------------ update
+    def update(
+        self,
+        u: ArrayLike,
+        y: ArrayLike,
+        *,
+        y_past: ArrayLike | None = None,
+        u_past: ArrayLike | None = None,
+    ) -> OutputErrorModel:
+        """Use one batch of data; return the new model (the previous one if refused).
+
+        Parameters
+        ----------
+        u, y : array_like, shape (N,)
+            Input and measured output of the batch, absolute values.
+        y_past, u_past : float or array_like, optional
+            Past values before the batch, with the conventions of
+            :meth:`OutputErrorModel.simulate` (scalar held, or ``nf`` / ``nb + nk - 1``
+            values oldest first). Default: at rest at the model's offsets.
+
+        Returns
+        -------
+        OutputErrorModel
+            The model after the update; :attr:`last_report` says what happened.
+
+        Raises
+        ------
+        ValueError
+            NaN/inf, lengths that differ, a batch shorter than ``min_samples``, past values of
+            the wrong shape; a non-informative batch when there is no model to fall back on.
+        """
+        u_arr = _as_1d_finite(u, "u")
+        y_arr = _as_1d_finite(y, "y")
+        if u_arr.size != y_arr.size:
+            raise ValueError(f"u and y must have the same length, got {u_arr.size} and "
+                             f"{y_arr.size}")
+        if u_arr.size < self.min_samples:
+            raise ValueError(f"batch of {u_arr.size} samples is too short for {self.n_params} "
+                             f"parameters (min_samples={self.min_samples})")
+        m_u = self.nb + self.nk - 1
+        # validate shapes now (raises ValueError naming the argument)
+        up_chk = None if u_past is None else _past(u_past, m_u, 0.0, "u_past")
+        yp_chk = None if y_past is None else _past(y_past, self.nf, 0.0, "y_past")
+        data = _Batch(u_arr, y_arr, y_past=yp_chk, u_past=up_chk)
+
+        refusal = self._information_refusal(data)
+        if refusal is not None:
+            if self._model is None:
+                raise ValueError(f"cannot initialise the model: {refusal}")
+            logger.warning("identification update refused: %s; previous model kept", refusal)
+            return self._finish_refused(data, refusal)
+
+        if not self.enable_adaptation:
+            if self._model is None:
+                raise ValueError("adaptation is disabled and there is no model yet "
+                                 "(give initial_model)")
+            logger.info("identification: adaptation disabled, model frozen")
+            return self._finish_refused(data, "adaptation disabled (model frozen)",
+                                        level=None)
+
+        if self._model is None:
+            # first batch: the best of a few least-squares starts, each with the weak prior
+            # P0 centred on itself (as recursiveOE's initial parameters)
+            info_prior = self._info0.copy()
+            sqrt_info = linalg.cholesky(info_prior, lower=False)
+            result, projected = None, False
+            for start, start_projected in self._start_models(data):
+                trial = self._passes(self._theta_of(start), sqrt_info, data)
+                if result is None or trial["cost_after"] < result["cost_after"]:
+                    result, projected = trial, start_projected
+            assert result is not None
+            fit_before = float("nan")
+            prev_model = None
+        else:
+            prev_model = self._model
+            theta_prior = self._theta_of(prev_model)
+            info_prior = (self.forgetting * self._info
+                          + (1.0 - self.forgetting) * self._info0)
+            fit_before = nrmse_fit(y_arr, self._simulate(theta_prior, data))
+            projected = False
+            sqrt_info = linalg.cholesky(0.5 * (info_prior + info_prior.T), lower=False)
+            result = self._passes(theta_prior, sqrt_info, data)
+        theta_new = result["theta"]
+        projected = projected or result["shortened"]
+        yhat_new = result["yhat"]
+        cand_fit = (nrmse_fit(y_arr, yhat_new) if np.all(np.isfinite(yhat_new))
+                    else float("nan"))
+
+        problem = None
+        if not (np.all(np.isfinite(theta_new)) and np.isfinite(cand_fit)):
+            problem = "the estimate is not finite"
+        elif _max_pole_abs(theta_new[self.nb:self.nb + self.nf]) > self.stability_radius:
+            problem = "the estimate has a pole outside the stability radius"
+        elif prev_model is not None and cand_fit < fit_before - 1e-9:
+            problem = (f"the estimate fits the batch worse than the previous model "
+                       f"({cand_fit:.4f} % < {fit_before:.4f} %)")
+        if problem is not None:
+            if prev_model is None:
+                raise ValueError(f"cannot initialise the model: {problem}")
+            logger.warning("identification update refused: %s; previous model kept", problem)
+            return self._finish_refused(data, problem, candidate_fit=cand_fit,
+                                        cost_before=result["cost_before"],
+                                        cost_after=result["cost_after"],
+                                        passes=result["passes"], evals=result["evals"])
+
+        new_model = self._model_of(theta_new)
+        # information carried to the next batch: prior + data at the final estimate
+        jac = self._jacobian(theta_new, yhat_new, data)
+        r_fac = np.linalg.qr(np.vstack([sqrt_info, jac]), mode="r")
+        info_new = r_fac.T @ r_fac
+        self._info = 0.5 * (info_new + info_new.T)
+        self._model = new_model
+        dof = max(data.n - self.n_params, 1)
+        self._noise_var = float(np.sum((y_arr - yhat_new) ** 2) / dof)
+        reason = f"updated: {result['passes']} pass(es), {result['stop']}"
+        if result["shortened"]:
+            reason += (f"; {result['shortened']} trial step(s) had a pole outside "
+                       f"{self.stability_radius} and were projected back inside")
+            logger.info("identification: %d trial step(s) would have made F unstable "
+                        "(a pole beyond %.6g); projected back inside", result["shortened"],
+                        self.stability_radius)
+        report = UpdateReport(
+            model=new_model, accepted=True, reason=reason, fit_before_pct=fit_before,
+            fit_after_pct=cand_fit, candidate_fit_pct=cand_fit, n_samples=data.n,
+            passes=result["passes"], evaluations=result["evals"],
+            cost_before=result["cost_before"], cost_after=result["cost_after"],
+            projected=bool(projected), adaptation_enabled=True,
+        )
+        self._record(report)
+        return new_model
+
+    def _information_refusal(self, data: _Batch) -> str | None:
+        """Why the batch carries no information, or None."""
+        u_all = data.u if data.u_past is None else np.concatenate([data.u_past, data.u])
+        scale_u = max(1.0, float(np.max(np.abs(u_all))))
+        if np.ptp(u_all) <= 1e-12 * scale_u:
+            return "the input is constant: it excites nothing"
+        scale_y = max(1.0, float(np.max(np.abs(data.y))))
+        if np.ptp(data.y) <= 1e-12 * scale_y:
+            return "the output is constant: nothing to fit (input below a dead zone?)"
+        return None
+
+    def _finish_refused(
+        self,
+        data: _Batch,
+        reason: str,
+        *,
+        level: int | None = logging.WARNING,
+        candidate_fit: float = float("nan"),
+        cost_before: float = float("nan"),
+        cost_after: float = float("nan"),
+        passes: int = 0,
+        evals: int = 0,
+    ) -> OutputErrorModel:
+        assert self._model is not None
+        yhat = self._simulate(self._theta_of(self._model), data)
+        fit = nrmse_fit(data.y, yhat)
+        report = UpdateReport(
+            model=self._model, accepted=False, reason=reason, fit_before_pct=fit,
+            fit_after_pct=fit, candidate_fit_pct=candidate_fit, n_samples=data.n,
+            passes=passes, evaluations=evals, cost_before=cost_before, cost_after=cost_after,
+            projected=False, adaptation_enabled=self.enable_adaptation,
+        )
+        self._record(report)
+        return self._model
+
+    def _record(self, report: UpdateReport) -> None:
+        self.last_report = report
+        self.history.append(report)
+
+    def _passes(self, theta_prior: np.ndarray, sqrt_info: np.ndarray, data: _Batch) -> dict:
+        """Levenberg-Marquardt passes on ``V_j`` from ``theta_prior``.
+
+        Each pass linearises the free-run prediction at the current iterate (filtered
+        regressors), and solves the damped square-root least-squares problem
+        ``[J; S; sqrt(mu) I] d = [r; -S (theta - theta_prior); 0]`` in column-scaled
+        coordinates (one SVD per pass, so retrying with more damping is cheap). A step is taken
+        only if ``F`` stays within the stability radius and ``V_j`` decreases; ``mu`` follows
+        Nielsen's update (shrinks toward Gauss-Newton on good steps, grows on bad ones).
+        """
+        radius = self.stability_radius
+        nbf = self.nb + self.nf
+
+        def cost(theta: np.ndarray, yhat: np.ndarray) -> float:
+            res = data.y - yhat
+            pri = sqrt_info @ (theta - theta_prior)
+            return float(res @ res + pri @ pri)
+
+        theta = theta_prior.copy()
+        yhat = self._simulate(theta, data)
+        v = cost(theta, yhat)
+        v0 = v
+        evals, passes, shortened = 1, 0, 0
+        mu, nu = _MU_GAUSS_NEWTON, 2.0
+        stop = "maximum number of passes reached"
+        for _ in range(self.passes):
+            jac = self._jacobian(theta, yhat, data)
+            a_mat = np.vstack([jac, sqrt_info])
+            rhs = np.concatenate([data.y - yhat, -(sqrt_info @ (theta - theta_prior))])
+            scale = np.linalg.norm(a_mat, axis=0)
+            scale[scale == 0.0] = 1.0
+            u_svd, sv, vt = np.linalg.svd(a_mat / scale, full_matrices=False)
+            c = u_svd.T @ rhs
+            accepted = False
+            for _attempt in range(_MAX_DAMPING_TRIES):
+                mu_used = mu
+                gain = sv / (sv**2 + mu)
+                step = (vt.T @ (gain * c)) / scale
+                cand = theta + step
+                predicted = float(np.sum(c**2 * (1.0 - (mu / (sv**2 + mu)) ** 2)))
+                ok = bool(np.all(np.isfinite(cand)))
+                if ok and _max_pole_abs(cand[self.nb:nbf]) > radius:
+                    # project the step back: poles reflected / pulled inside the radius
+                    shortened += 1
+                    cand = cand.copy()
+                    cand[self.nb:nbf] = self._model_of(cand).stabilized(radius).f
+                if ok:
+                    y_c = self._simulate(cand, data)
+                    evals += 1
+                    v_c = cost(cand, y_c) if np.all(np.isfinite(y_c)) else np.inf
+                    ok = v_c < v
+                if ok:
+                    rho = (v - v_c) / max(predicted, np.finfo(float).tiny)
+                    mu *= max(0.1, 1.0 - (2.0 * min(rho, 1.0) - 1.0) ** 3)
+                    nu = 2.0
+                    accepted = True
+                    break
+                mu *= nu
+                nu *= 2.0
+            if not accepted:
+                stop = "converged (no step decreases the cost)"
+                break
+            passes += 1
+            rel = (v - v_c) / max(v, np.finfo(float).tiny)
+            theta, yhat, v = cand, y_c, v_c
+            # a short or unproductive step only means convergence if it was (nearly) a full
+            # Gauss-Newton step; heavily damped steps are short anyway
+            small_step = np.linalg.norm(step) <= self.tol * (np.linalg.norm(theta) + self.tol)
+            if mu_used <= _MU_GAUSS_NEWTON and (small_step or rel <= self.tol):
+                stop = "converged (relative cost decrease below tol)"
+                break
+        return {"theta": theta, "yhat": yhat, "cost_before": v0, "cost_after": v,
+                "passes": passes, "evals": evals, "shortened": shortened, "stop": stop}
+
+
+@dataclass(frozen=True)
+class _Batch:
+    """Validated batch: absolute signals and past values (arrays or None)."""
+
+    u: np.ndarray
+    y: np.ndarray
+    y_past: np.ndarray | None
+    u_past: np.ndarray | None
+
+    @property
+    def n(self) -> int:
+        return self.u.size
