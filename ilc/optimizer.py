@@ -540,11 +540,13 @@ class CvxpyLP:
             return LPOutcome(INACCURATE, time_s=elapsed,
                              message=f"{solver} reported infeasible_inaccurate at K1={self.k1}")
         if st == cp.USER_LIMIT:
-            status = TIME_LIMIT if elapsed >= 0.9 * cfg.time_limit_per_lp_s else INACCURATE
-            return LPOutcome(status, time_s=elapsed,
-                             message=(f"{solver} hit its time or iteration limit at K1={self.k1} "
-                                      "without a verified answer; refused (use HIGHS or "
-                                      "CLARABEL)"))
+            if elapsed >= 0.9 * cfg.time_limit_per_lp_s:
+                return LPOutcome(TIME_LIMIT, time_s=elapsed, message=(
+                    f"{solver} hit the time limit of {cfg.time_limit_per_lp_s:g} s per LP "
+                    f"at K1={self.k1}"))
+            return LPOutcome(INACCURATE, time_s=elapsed, message=(
+                f"{solver} hit its iteration limit at K1={self.k1} without a verified answer; "
+                "refused (HIGHS or CLARABEL solve this LP exactly)"))
         if st not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE) or self.u.value is None:
             return LPOutcome(SOLVER_ERROR, time_s=elapsed,
                              message=f"{solver} status {st} at K1={self.k1}")
@@ -555,7 +557,7 @@ class CvxpyLP:
                 INACCURATE, time_s=elapsed,
                 message=(f"{solver} called K1={self.k1} {st} but its answer violates the LP's "
                          f"rows/bounds by {viol:.3g} > feas_tol={cfg.feas_tol:g}; refused "
-                         "(use HIGHS or CLARABEL)"),
+                         "(HIGHS or CLARABEL solve this LP exactly)"),
             )
         return LPOutcome(OPTIMAL, x=x, objective=float(self.problem.value), time_s=elapsed)
 
@@ -772,9 +774,11 @@ class LowLevelOptimizer:
         base.update(solve_time_s=elapsed, n_lps=len(log), candidates=log)
         if failure is not None:
             out = outcomes[failure]
-            return LowLevelResult(
-                status=out.status, message=out.message or f"{out.status} at K1={failure}", **base
-            )
+            msg = out.message or f"{out.status} at K1={failure}"
+            if out.status == TIME_LIMIT and not out.message:
+                msg = (f"{solver_name} hit the time limit of {cfg.time_limit_per_lp_s:g} s per "
+                       f"LP at K1={failure}")
+            return LowLevelResult(status=out.status, message=msg, **base)
         if k1_star is None:
             return LowLevelResult(
                 status=INFEASIBLE_BRACKET,
