@@ -63,7 +63,8 @@ def reference_models(sample_time_s: float = 0.01) -> ModelSet:
     * filling pressure: poles of 10, 20, 30 ms, 16 bar/A, u_offset 0.13 A, nk = 1;
     * slip-phase pressure: poles of 12, 22, 35 ms, 15.5 bar/A, u_offset 0.13 A;
     * slip: ``Fs = (1 - 0.998 q^-1)(1 - 0.6 q^-1)(1 - 0.3 q^-1)``, nearly an integrator with
-      ds/dt = -1.28 /s per A above u_offset 0.25 A (-0.08 /s per bar), y_offset 1.
+      ds/dt = -1.28 /s per A above the kiss point u_offset = 0.25 A (-0.08 /s per bar),
+      y_offset 0 (the convention of :mod:`identification.oe_model`: the offset on the input).
     """
     ts = sample_time_s
     fill = _from_poles(np.exp(-ts / np.array([0.010, 0.020, 0.030])), 16.0, [0.5, 0.3, 0.2],
@@ -73,7 +74,7 @@ def reference_models(sample_time_s: float = 0.01) -> ModelSet:
     fs = np.poly([0.998, 0.6, 0.3])
     rate_per_a = -1.28 * ts  # slip change per sample per A above the offset
     bs = rate_per_a * (1 - 0.6) * (1 - 0.3) * np.array([0.6, 0.4])
-    slip = ExampleModel(b=bs, f=fs[1:], nk=1, u_offset=0.25, y_offset=1.0)
+    slip = ExampleModel(b=bs, f=fs[1:], nk=1, u_offset=0.25, y_offset=0.0)
     return ModelSet(fill, slip_p, slip)
 
 
@@ -170,8 +171,9 @@ def run_solver_benchmark(repeats: int = 20, quick: bool = False) -> dict:
     Parameters
     ----------
     repeats : int
-        Full bisections per timed variant (the median is reported). OSQP and the rebuild
-        variants use ``max(3, repeats // 4)`` (each takes seconds); ``quick`` uses 3 for all.
+        Full bisections per timed variant (the median is reported). OSQP uses
+        ``max(3, repeats // 4)`` (it spends ~0.6 s on its first LP before it is refused);
+        ``quick`` uses 3 for all.
     quick : bool
         A fast smoke run (CI): 3 repeats everywhere.
 
@@ -217,7 +219,7 @@ def run_solver_benchmark(repeats: int = 20, quick: bool = False) -> dict:
         out["k1_star"][solver] = r_dpp[-1].k1
         cand[solver] = r_dpp[-1]
         rebuild = LowLevelOptimizer(cfg.replace(solver=solver, path="cvxpy_rebuild"))
-        t_reb, _ = _timed_runs(rebuild, nominal * n_slow)
+        t_reb, _ = _timed_runs(rebuild, nominal * reps)
         out["bisection_rebuild_ms"][solver] = _median_ms(t_reb)
 
     # Clarabel vs HiGHS: every candidate both solved to optimality.

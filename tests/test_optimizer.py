@@ -316,3 +316,25 @@ def test_solver_names_case_insensitive_and_auto_path():
     assert LowLevelConfig(solver="clarabel").solver_name == "CLARABEL"
     assert LowLevelConfig(solver="clarabel").resolved_path == "cvxpy"
     assert LowLevelConfig().resolved_path == "warm"
+
+
+def test_predictions_match_output_error_model_simulation(ref_models, ref_result):
+    """Cross-check with identification.OutputErrorModel: the slip-phase models continue from
+    the filling phase's past pressures and commands (the state carried across the switch)."""
+    oe = pytest.importorskip("identification.oe_model")
+    fill, slip_p, slip = (
+        oe.OutputErrorModel(m.b, m.f, m.nk, sample_time_s=0.01, u_offset=m.u_offset,
+                            y_offset=m.y_offset)
+        for m in ref_models
+    )
+    res = LowLevelOptimizer().solve(ModelSet(fill, slip_p, slip), REFERENCE_GAMMA,
+                                    REFERENCE_P1_BAR)
+    assert res.ok and res.k1 == ref_result.k1
+    u, p, k1 = res.command, res.pressure_bar, res.k1
+    np.testing.assert_allclose(p[:k1], fill.simulate(u[:k1]), atol=1e-6)
+    n_u = slip_p.b.size + slip_p.nk - 1
+    p2 = slip_p.simulate(u[k1:], y_past=p[k1 - slip_p.f.size : k1], u_past=u[k1 - n_u : k1])
+    np.testing.assert_allclose(p[k1:], p2, atol=1e-6)
+    n_u = slip.b.size + slip.nk - 1
+    s2 = slip.simulate(u[k1:], y_past=0.9, u_past=u[k1 - n_u : k1])
+    np.testing.assert_allclose(res.slip[k1:], s2, atol=1e-6)
