@@ -24,23 +24,34 @@ consecutive parameter updates per batch"). Each pass
 1. simulates the model at the current iterate ``theta_i``, giving ``yhat`` and the residuals;
 2. builds the filtered regressors of the recursive prediction-error method for OE models,
    ``psi(k) = phi(k) / F_i(q)`` with ``phi(k) = [u(k-nk) .. u(k-nk-nb+1), -yhat(k-1) ..
-   -yhat(k-nf)]`` (deviations; ``psi = -d eps / d theta``), or ``psi = phi`` for the
-   pseudo-linear regression (``regressor="pseudo-linear"``);
+   -yhat(k-nf)]`` (deviations; ``psi = -d eps / d theta``; the derivative with respect to an
+   estimated offset is added as one more column);
 3. computes the parameter update that one sweep of the recursive least-squares recursion
    ``P <- P - P psi psi^T P / (1 + psi^T P psi)``, ``theta <- theta + P psi eps``, started from
-   ``(theta_{j-1}, Rbar^{-1})`` over the linearised batch, would give. The sweep is evaluated
-   in closed (square-root, QR) form, which is exact and far cheaper than looping over samples;
+   ``(theta_{j-1}, Rbar^{-1})`` over the batch linearised at ``theta_i``, would give. The
+   sweep is evaluated in closed square-root form (one SVD of ``[Psi; chol(Rbar)]``), which is
+   exact and far cheaper than looping over the samples;
 4. projects a step that would put a pole of ``F`` outside ``stability_radius`` back inside
    (poles reflected / pulled onto the radius) and accepts it only if ``V_j`` decreases;
    otherwise it damps the step (Levenberg-Marquardt) and retries.
 
-This is a Gauss-Newton iteration on ``V_j``: with noise-free data from a model of the right
-structure it converges to the true parameters; with one batch and a weak prior it converges to
-the batch nonlinear least-squares OE fit. The new information matrix is
+This is a (Levenberg-Marquardt damped) Gauss-Newton iteration on ``V_j``: with noise-free
+data from a model of the right structure it converges to the true parameters; with one batch
+and a weak prior it converges to the batch nonlinear least-squares OE fit (a local minimum of
+it: the OE cost is not convex, which is why the first batch tries several least-squares
+starts and later batches start from the previous model). The new information matrix is
 ``R_j = Rbar + sum psi psi^T`` at the final estimate. ``lambda = 1`` keeps all past batches;
 ``lambda < 1`` forgets them geometrically (memory about ``1 / (1 - lambda)`` batches), and the
 ``(1 - lambda) R_0`` term stops the covariance from winding up in directions the data do not
 excite.
+
+Why not pseudo-linear regression
+--------------------------------
+The pseudo-linear regression (``psi = phi``, unfiltered) converges only if ``1/F(q) - 1/2`` is
+strictly positive real. For the clutch models, whose poles are all near ``z = 1``,
+``F(-1) = prod(1 + p_i)`` is about ``2^nf``, so ``Re 1/F`` drops well below 1/2 at high
+frequency and the condition fails; the filtered regressors are the true gradient and need no
+such condition.
 
 Guarantees
 ----------
@@ -78,7 +89,6 @@ _MAX_DAMPING_TRIES = 20
 _MU_GAUSS_NEWTON = 1e-6
 
 OffsetMode = Literal["fixed", "input", "output"]
-RegressorMode = Literal["filtered", "pseudo-linear"]
 
 
 @dataclass(frozen=True)
@@ -178,9 +188,6 @@ class BatchRecursiveOE:
     enable_adaptation : bool, default True
         False freezes the model (like ``recursiveOE``'s ``EnableAdaptation``): ``update``
         only reports the fit. The attribute may be changed between batches.
-    regressor : {"filtered", "pseudo-linear"}, default "filtered"
-        ``psi = phi / F`` (recursive prediction error / Gauss-Newton) or ``psi = phi``
-        (pseudo-linear regression).
     tol : float, default 1e-10
         Relative cost decrease below which the passes stop.
     min_samples : int, optional
@@ -203,7 +210,6 @@ class BatchRecursiveOE:
         y_offset: float | None = None,
         stability_radius: float = 0.999,
         enable_adaptation: bool = True,
-        regressor: RegressorMode = "filtered",
         tol: float = 1e-10,
         min_samples: int | None = None,
     ) -> None:
@@ -217,8 +223,6 @@ class BatchRecursiveOE:
             raise ValueError(f"stability_radius must be in (0, 1), got {stability_radius!r}")
         if offset not in ("fixed", "input", "output"):
             raise ValueError(f"offset must be 'fixed', 'input' or 'output', got {offset!r}")
-        if regressor not in ("filtered", "pseudo-linear"):
-            raise ValueError(f"regressor must be 'filtered' or 'pseudo-linear', got {regressor!r}")
         if not (np.isfinite(sample_time_s) and sample_time_s > 0):
             raise ValueError(f"sample_time_s must be positive and finite, got {sample_time_s!r}")
         if not (tol >= 0):
@@ -229,7 +233,6 @@ class BatchRecursiveOE:
         self.offset: OffsetMode = offset
         self.stability_radius = float(stability_radius)
         self.enable_adaptation = bool(enable_adaptation)
-        self.regressor: RegressorMode = regressor
         self.tol = float(tol)
         self.n_params = self.nb + self.nf + (0 if offset == "fixed" else 1)
         self.min_samples = 2 * self.n_params if min_samples is None else int(min_samples)
@@ -375,7 +378,7 @@ class BatchRecursiveOE:
         for i in range(1, self.nf + 1):
             start = self.nf - i
             phi[self.nb + i - 1] = -dy[start:start + n]
-        if self.regressor == "filtered" and self.nf:
+        if self.nf:
             phi = signal.lfilter([1.0], np.concatenate([[1.0], f]), phi, axis=1)
         jac = np.empty((n, self.n_params))
         jac[:, :self.nb + self.nf] = phi.T
