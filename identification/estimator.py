@@ -366,9 +366,9 @@ class BatchRecursiveOE:
         b, f, u0, y0 = self._unpack(theta)
         n = data.n
         m_u = self.nb + self.nk - 1
-        up = np.zeros(m_u) if data.u_past is None else _past(data.u_past, m_u, 0.0, "u_past") - u0
-        yp = np.zeros(self.nf) if data.y_past is None else _past(data.y_past, self.nf, 0.0,
-                                                                 "y_past") - y0
+        # past values are data (their derivative is zero); None: at rest at the offsets
+        up = np.zeros(m_u) if data.u_past is None else data.u_past - u0
+        yp = np.zeros(self.nf) if data.y_past is None else data.y_past - y0
         du = np.concatenate([up, data.u - u0])
         dy = np.concatenate([yp, yhat - y0])
         phi = np.empty((self.nb + self.nf, n))
@@ -531,8 +531,7 @@ class BatchRecursiveOE:
                 raise ValueError("adaptation is disabled and there is no model yet "
                                  "(give initial_model)")
             logger.info("identification: adaptation disabled, model frozen")
-            return self._finish_refused(data, "adaptation disabled (model frozen)",
-                                        level=None)
+            return self._finish_refused(data, "adaptation disabled (model frozen)")
 
         if self._model is None:
             # first batch: the best of a few least-squares starts, each with the weak prior
@@ -621,7 +620,6 @@ class BatchRecursiveOE:
         data: _Batch,
         reason: str,
         *,
-        level: int | None = logging.WARNING,
         candidate_fit: float = float("nan"),
         cost_before: float = float("nan"),
         cost_after: float = float("nan"),
