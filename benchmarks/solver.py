@@ -13,9 +13,13 @@
     The floor: the LPs assembled once in sparse standard form and handed to HiGHS (highspy,
     dual simplex, presolve on) from scratch every time.
 ``bisection_warm_ms``
-    The default path: one persistent HiGHS model per K1, restarted from its previous basis,
-    over a simulated campaign (models perturbed ~1 %, p1 ~0.1 bar, gamma ~2 % between
-    engagements); ``bisection_cold_campaign_ms`` is the direct floor on the same sequence.
+    One persistent HiGHS model per K1, restarted from its previous basis, in the full
+    bisection, over a simulated campaign (models perturbed ~1 %, p1 ~0.1 bar, gamma ~2 %
+    between engagements); ``bisection_cold_campaign_ms`` is the direct floor on the same
+    sequence.
+``bisection_default_ms``
+    The default configuration on the same campaign: warm LPs and the search started from
+    the previous K1* (``search="from_previous"``: 2 LPs when K1* has not moved).
 """
 
 from __future__ import annotations
@@ -185,7 +189,8 @@ def run_solver_benchmark(repeats: int = 20, quick: bool = False) -> dict:
     """
     n_rep = 3 if quick else max(int(repeats), 1)
     n_slow = 3 if quick else max(3, n_rep // 4)
-    cfg = LowLevelConfig()
+    default_cfg = LowLevelConfig()
+    cfg = default_cfg.replace(search="bisection")  # every timed variant: the full bisection
     models, gamma, p1 = reference_models(), REFERENCE_GAMMA, REFERENCE_P1_BAR
     nominal = [(models, gamma, p1)]
     out: dict = {"solver_benchmark_config": {
@@ -243,28 +248,38 @@ def run_solver_benchmark(repeats: int = 20, quick: bool = False) -> dict:
         n["k1_error"] = None if n["k1_star"] is None else n["k1_star"] - ref.k1
     out["osqp"] = {"status": osqp.status, "message": osqp.message, "naive": naive}
 
-    # The warm path over a simulated campaign, against the cold floor on the same sequence.
+    # The warm path over a simulated campaign, against the cold floor on the same sequence:
+    # warm-started LPs in the full bisection, and the default (warm LPs, search started
+    # from the previous K1*).
     seq = campaign_sequence(n_rep + 1, seed=1)
-    warm = LowLevelOptimizer(cfg)  # the default: HIGHS, path auto -> warm
+    warm = LowLevelOptimizer(cfg.replace(path="warm"))
+    default = LowLevelOptimizer(default_cfg)  # HIGHS, path auto -> warm, from_previous
     cold = LowLevelOptimizer(cfg.replace(path="direct"))
-    cold.solve(*seq[0])  # structures built for both (assembly is not timed)
+    cold.solve(*seq[0])  # structures built (assembly is not timed)
     t_w_first, _ = _timed_runs(warm, seq[:1])
+    _timed_runs(default, seq[:1])
     t_warm, r_warm = _timed_runs(warm, seq[1:])
+    t_def, r_def = _timed_runs(default, seq[1:])
     t_cold, r_cold = _timed_runs(cold, seq[1:])
-    out["default_path"] = warm.config.resolved_path
-    out["default_solver"] = warm.config.solver_name
+    out["default_path"] = default.config.resolved_path
+    out["default_search"] = default.config.search
+    out["default_solver"] = default.config.solver_name
     out["bisection_warm_ms"] = _median_ms(t_warm)
     out["bisection_warm_first_call_ms"] = _median_ms(t_w_first)
+    out["bisection_default_ms"] = _median_ms(t_def)
+    out["default_n_lps_median"] = statistics.median(r.n_lps for r in r_def)
     out["bisection_cold_campaign_ms"] = _median_ms(t_cold)
     out["warm_over_cold"] = out["bisection_warm_ms"] / out["bisection_cold_campaign_ms"]
-    out["warm_same_k1"] = all(w.k1 == c.k1 for w, c in zip(r_warm, r_cold, strict=True))
-    out["warm_objective_rel_diff"] = max(
-        _rel(w.objective, c.objective) for w, c in zip(r_warm, r_cold, strict=True)
-    )
+    out["default_over_cold"] = out["bisection_default_ms"] / out["bisection_cold_campaign_ms"]
+    for name, res in (("warm", r_warm), ("default", r_def)):
+        out[f"{name}_same_k1"] = all(w.k1 == c.k1 for w, c in zip(res, r_cold, strict=True))
+        out[f"{name}_objective_rel_diff"] = max(
+            _rel(w.objective, c.objective) for w, c in zip(res, r_cold, strict=True)
+        )
     out["campaign_k1_star_range"] = [min(r.k1 for r in r_cold), max(r.k1 for r in r_cold)]
-    out["default_over_direct"] = out["bisection_warm_ms"] / out["bisection_direct_ms"]
+    out["default_over_direct"] = out["bisection_default_ms"] / out["bisection_direct_ms"]
     out["default_over_rebuild"] = {
-        s: out["bisection_warm_ms"] / out["bisection_rebuild_ms"][s]
+        s: out["bisection_default_ms"] / out["bisection_rebuild_ms"][s]
         for s in ("CLARABEL", "HIGHS")
     }
     out["dpp_over_direct"] = {
@@ -279,7 +294,7 @@ def run_solver_benchmark(repeats: int = 20, quick: bool = False) -> dict:
     out["horizon_samples"] = size["horizon"]
     duration = size["horizon"] * cfg.sample_time_s
     out["engagement_duration_s"] = duration
-    out["bisection_over_engagement"] = 1e-3 * out["bisection_warm_ms"] / duration
+    out["bisection_over_engagement"] = 1e-3 * out["bisection_default_ms"] / duration
     out["direct_over_engagement"] = 1e-3 * out["bisection_direct_ms"] / duration
     return out
 
@@ -311,12 +326,20 @@ def format_table(results: dict) -> str:
     lines.append("")
     rows = [
         ("direct HiGHS, cold (floor)", results.get("bisection_direct_ms")),
-        ("warm HiGHS over a campaign (default)", results.get("bisection_warm_ms")),
-        ("cold direct, same campaign", results.get("bisection_cold_campaign_ms")),
-        ("warm / cold", results.get("warm_over_cold")),
-        ("default / direct floor", results.get("default_over_direct")),
+        ("campaign: cold direct bisection", results.get("bisection_cold_campaign_ms")),
+        ("campaign: warm LPs, full bisection", results.get("bisection_warm_ms")),
+        ("campaign: default (warm, from prev K1*)", results.get("bisection_default_ms")),
+        ("  LPs per default search (median)", results.get("default_n_lps_median")),
+        ("warm bisection / cold", results.get("warm_over_cold")),
+        ("default / cold", results.get("default_over_cold")),
+        ("default / direct floor (nominal)", results.get("default_over_direct")),
+        ("default / cvxpy rebuild (HIGHS)",
+         results.get("default_over_rebuild", {}).get("HIGHS")),
         ("CLARABEL-HIGHS objective rel diff", results.get("objective_rel_diff")),
         ("warm-cold objective rel diff", results.get("warm_objective_rel_diff")),
+        ("default-cold objective rel diff", results.get("default_objective_rel_diff")),
+        ("same K1* warm / default vs cold",
+         f"{results.get('warm_same_k1')} / {results.get('default_same_k1')}"),
         ("LPs per bisection", results.get("n_lps_per_bisection")),
         ("LP size at K1* (cols x rows, nnz)",
          f"{results.get('n_variables')} x {results.get('n_constraints')}, {results.get('nnz')}"),

@@ -62,7 +62,7 @@ from ilc.lp_direct import (
 
 SOLVERS = ("CLARABEL", "HIGHS", "OSQP")
 PATHS = ("auto", "warm", "direct", "cvxpy", "cvxpy_rebuild")
-SEARCHES = ("bisection", "linear")
+SEARCHES = ("from_previous", "bisection", "linear")
 
 #: Result statuses besides the candidate statuses of :mod:`ilc.lp_direct`.
 INFEASIBLE_BRACKET = "infeasible_bracket"
@@ -141,6 +141,12 @@ class LowLevelConfig:
         Solve ``k1_max`` first (and stop with ``"infeasible_bracket"`` if infeasible).
         Otherwise ``k1_max + 1`` is a virtual feasible end of the bracket: one LP fewer
         per bisection and ``k1_max`` is only solved when needed; same ``K1*``.
+    search : str
+        ``"from_previous"`` (default): start from the optimizer's previous K1* and gallop
+        outward to a bracket, then bisect; the first call (no previous K1*) bisects the
+        configured bracket. ``"bisection"``: always bisect the configured bracket.
+        ``"linear"``: scan upward from ``k1_min`` (tests). All return the smallest feasible
+        K1 when feasibility is monotone in K1.
     osqp_eps : float
         OSQP absolute and relative tolerance.
     osqp_max_iter : int
@@ -167,6 +173,7 @@ class LowLevelConfig:
     time_limit_per_lp_s: float = 5.0
     feas_tol: float = 1e-6
     check_k1_max_first: bool = True
+    search: str = "from_previous"
     osqp_eps: float = 1e-5
     osqp_max_iter: int = 20_000
 
@@ -213,6 +220,9 @@ class LowLevelConfig:
             )
         if self.solver.upper() not in SOLVERS:
             raise ValueError(f"LowLevelConfig.solver must be one of {SOLVERS}, got {self.solver!r}")
+        if self.search not in SEARCHES:
+            raise ValueError(f"LowLevelConfig.search must be one of {SEARCHES}, got "
+                             f"{self.search!r}")
         if self.path not in PATHS:
             raise ValueError(f"LowLevelConfig.path must be one of {PATHS}, got {self.path!r}")
         if self.path in ("warm", "direct") and self.solver.upper() != "HIGHS":
@@ -587,6 +597,7 @@ class LowLevelOptimizer:
         self._cvxpy: dict[tuple, CvxpyLP] = {}
         self._warm = WarmHighsPool(time_limit_s=self.config.time_limit_per_lp_s)
         self._cold_highs = None
+        self._k1_previous: int | None = None
         self.last_feasible: LowLevelResult | None = None
 
     # -- inputs --------------------------------------------------------------------------------
@@ -703,7 +714,8 @@ class LowLevelOptimizer:
         s_init: float = 0.9,
         u_past=None,
         p_past=None,
-        search: str = "bisection",
+        search: str | None = None,
+        k1_hint: int | None = None,
         solver: str | None = None,
         path: str | None = None,
     ) -> LowLevelResult:
@@ -722,8 +734,10 @@ class LowLevelOptimizer:
         u_past, p_past : float or array_like, optional
             Commands and pressures before k = 0 (chronological). Default: the filling
             model's offsets (at rest).
-        search : {"bisection", "linear"}
-            Bisection over the bracket, or a linear scan upward from ``k1_min`` (tests).
+        search : {"from_previous", "bisection", "linear"}, optional
+            Override ``config.search``. ``"linear"`` scans upward from ``k1_min`` (tests).
+        k1_hint : int, optional
+            Start of the ``"from_previous"`` search; default: this optimizer's last K1*.
         solver, path : str, optional
             Override the configured solver and path for this call.
 
@@ -747,8 +761,10 @@ class LowLevelOptimizer:
             raise ValueError(f"path must be one of {PATHS}, got {path!r}")
         if use_path in ("warm", "direct") and solver_name != "HIGHS":
             raise ValueError(f"path={use_path!r} needs solver HIGHS, got {solver_name}")
+        search = cfg.search if search is None else search
         if search not in SEARCHES:
             raise ValueError(f"search must be one of {SEARCHES}, got {search!r}")
+        hint = self._k1_previous if k1_hint is None else int(k1_hint)
         base = dict(solver=solver_name, path=use_path, sample_time_s=cfg.sample_time_s)
         try:
             data = self._prepare(models, gamma, p1_bar, s_init, u_past, p_past)
@@ -769,7 +785,7 @@ class LowLevelOptimizer:
                 return False
             return None
 
-        k1_star, failure = self._search(feasible, search)
+        k1_star, failure = self._search(feasible, search, hint)
         elapsed = time.perf_counter() - t0
         base.update(solve_time_s=elapsed, n_lps=len(log), candidates=log)
         if failure is not None:
@@ -786,6 +802,7 @@ class LowLevelOptimizer:
             )
         result = self._result(k1_star, outcomes[k1_star], data, base)
         self.last_feasible = result
+        self._k1_previous = k1_star
         return result
 
     def solve_k1(
@@ -805,7 +822,8 @@ class LowLevelOptimizer:
         cfg = self.config
         if not k1 > cfg.n_contact:
             raise ValueError(f"k1 ({k1}) must exceed n_contact ({cfg.n_contact})")
-        sub = LowLevelOptimizer(cfg.replace(k1_min=k1, k1_max=k1, check_k1_max_first=True))
+        sub = LowLevelOptimizer(cfg.replace(k1_min=k1, k1_max=k1, check_k1_max_first=True,
+                                            search="bisection"))
         sub._structures, sub._cvxpy, sub._warm = self._structures, self._cvxpy, self._warm
         res = sub.solve(models, gamma, p1_bar, s_init=s_init, u_past=u_past, p_past=p_past,
                         solver=solver, path=path)
@@ -816,8 +834,12 @@ class LowLevelOptimizer:
 
     # -- internals ------------------------------------------------------------------------------
 
-    def _search(self, feasible: Callable[[int], bool | None], search: str):
-        """Returns ``(k1_star or None, failed_k1 or None)``."""
+    def _search(self, feasible: Callable[[int], bool | None], search: str,
+                hint: int | None = None):
+        """Returns ``(k1_star or None, failed_k1 or None)``.
+
+        ``feasible(k1)`` is True, False, or None (the LP failed: the search stops).
+        """
         cfg = self.config
         if search == "linear":
             for k1 in range(cfg.k1_min, cfg.k1_max + 1):
@@ -827,8 +849,58 @@ class LowLevelOptimizer:
                 if ok:
                     return k1, None
             return None, None
+        if search == "from_previous" and hint is not None:
+            return self._search_from(feasible, min(max(hint, cfg.k1_min), cfg.k1_max))
         lo, hi = cfg.k1_min - 1, cfg.k1_max + 1  # lo infeasible, hi feasible (virtual)
-        if cfg.check_k1_max_first:
+        return self._bisect(feasible, lo, hi, check_hi=cfg.check_k1_max_first)
+
+    def _search_from(self, feasible: Callable[[int], bool | None], start: int):
+        """Galloping search from ``start`` for a bracket (infeasible, feasible) of width 1.
+
+        With K1* unchanged since the last engagement this is 2 LPs (``start`` feasible,
+        ``start - 1`` infeasible). Otherwise the step doubles away from ``start`` until the
+        feasibility changes, then bisection closes the bracket. Under the monotonicity the
+        bisection assumes, the result is the same K1*.
+        """
+        cfg = self.config
+        ok = feasible(start)
+        if ok is None:
+            return None, start
+        step = 1
+        if ok:
+            hi = start
+            while True:
+                cand = hi - step
+                if cand < cfg.k1_min:
+                    lo = cfg.k1_min - 1  # virtual infeasible end
+                    break
+                ok = feasible(cand)
+                if ok is None:
+                    return None, cand
+                if not ok:
+                    lo = cand
+                    break
+                hi, step = cand, 2 * step
+        else:
+            lo = start
+            while True:
+                cand = min(lo + step, cfg.k1_max)
+                if cand == lo:  # k1_max itself is infeasible
+                    return None, None
+                ok = feasible(cand)
+                if ok is None:
+                    return None, cand
+                if ok:
+                    hi = cand
+                    break
+                lo, step = cand, 2 * step
+        return self._bisect(feasible, lo, hi, check_hi=False)
+
+    def _bisect(self, feasible: Callable[[int], bool | None], lo: int, hi: int,
+                check_hi: bool):
+        """Bisection between ``lo`` (infeasible) and ``hi`` (feasible; tested if check_hi)."""
+        cfg = self.config
+        if check_hi:
             ok = feasible(cfg.k1_max)
             if ok is None:
                 return None, cfg.k1_max

@@ -165,7 +165,7 @@ def test_tighter_jerk_bound_gives_longer_synchronisation(ref_models):
 
 @pytest.mark.parametrize("gamma", [REFERENCE_GAMMA, 1.5])
 def test_bisection_matches_linear_scan_and_k1_minus_one_infeasible(ref_models, gamma):
-    opt = LowLevelOptimizer(LowLevelConfig(path="direct"))
+    opt = LowLevelOptimizer(LowLevelConfig(path="direct", search="bisection"))
     bis = opt.solve(ref_models, gamma, REFERENCE_P1_BAR)
     lin = opt.solve(ref_models, gamma, REFERENCE_P1_BAR, search="linear")
     assert bis.ok and lin.ok
@@ -219,8 +219,8 @@ def test_dpp_problem_compiled_once_and_reused(ref_models):
 
 
 def test_warm_path_matches_cold_over_a_campaign():
-    warm = LowLevelOptimizer(LowLevelConfig())  # default: HIGHS, warm
-    cold = LowLevelOptimizer(LowLevelConfig(path="direct"))
+    warm = LowLevelOptimizer(LowLevelConfig(search="bisection"))  # HIGHS, path auto: warm
+    cold = LowLevelOptimizer(LowLevelConfig(path="direct", search="bisection"))
     assert warm.config.resolved_path == "warm"
     iterations = []
     for models, gamma, p1 in campaign_sequence(4, seed=2):
@@ -232,6 +232,31 @@ def test_warm_path_matches_cold_over_a_campaign():
         check_prediction(w, models, gamma, p1, warm.config)
     # restarted from the previous bases: far fewer simplex iterations than the cold start
     assert max(iterations[1:]) < 0.5 * iterations[0]
+
+
+def test_search_from_previous_k1_gives_the_bisection_answer(ref_models):
+    """The default search starts at the previous K1* and gallops; K1* moving down and up."""
+    default = LowLevelOptimizer()  # search="from_previous", warm HiGHS
+    bisect = LowLevelOptimizer(LowLevelConfig(search="bisection"))
+    assert default.config.search == "from_previous"
+    n_lps = []
+    for gamma in (REFERENCE_GAMMA, REFERENCE_GAMMA, 1.5, 5.0, 1.2, REFERENCE_GAMMA):
+        d = default.solve(ref_models, gamma, REFERENCE_P1_BAR)
+        b = bisect.solve(ref_models, gamma, REFERENCE_P1_BAR)
+        assert d.ok and b.ok
+        assert d.k1 == b.k1
+        assert d.objective == pytest.approx(b.objective, rel=1e-7)
+        n_lps.append(d.n_lps)
+    assert n_lps[0] == bisect.solve(ref_models, REFERENCE_GAMMA, REFERENCE_P1_BAR).n_lps
+    assert n_lps[1] == 2  # K1* unchanged: K1* feasible, K1* - 1 infeasible
+    # a hint outside the bracket, and a bracket with no feasible K1
+    k1_ref = bisect.solve(ref_models, REFERENCE_GAMMA, REFERENCE_P1_BAR).k1
+    for hint in (500, 0):
+        res = default.solve(ref_models, REFERENCE_GAMMA, REFERENCE_P1_BAR, k1_hint=hint)
+        assert res.ok and res.k1 == k1_ref
+    tight = LowLevelOptimizer(LowLevelConfig(k1_max=24))
+    assert tight.solve(ref_models, REFERENCE_GAMMA, REFERENCE_P1_BAR,
+                       k1_hint=22).status == "infeasible_bracket"
 
 
 def test_osqp_refused_where_its_answer_would_be_wrong(ref_models, ref_result):
