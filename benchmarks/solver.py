@@ -113,6 +113,24 @@ def campaign_sequence(n: int, seed: int = 0) -> list[tuple[ModelSet, float, floa
     return seq
 
 
+def converging_sequence(n: int, seed: int = 0) -> list[tuple[ModelSet, float, float]]:
+    """A campaign's first engagements: gamma and p1 converge from wrong initial guesses.
+
+    gamma goes from 1.5 to 3 /A and p1 from 4 to 5 bar geometrically (factor 0.7 per
+    engagement) while the models drift as in :func:`campaign_sequence`, so K1* moves.
+    """
+    rng = np.random.default_rng(seed)
+    models = reference_models()
+    seq = []
+    for i in range(n):
+        w = 0.7**i
+        gamma = REFERENCE_GAMMA + (1.5 - REFERENCE_GAMMA) * w
+        p1 = REFERENCE_P1_BAR + (4.0 - REFERENCE_P1_BAR) * w
+        seq.append((models, gamma, p1))
+        models = perturb_models(models, rng)
+    return seq
+
+
 def _median_ms(times_s: list[float]) -> float:
     return 1e3 * statistics.median(times_s)
 
@@ -277,6 +295,22 @@ def run_solver_benchmark(repeats: int = 20, quick: bool = False) -> dict:
             _rel(w.objective, c.objective) for w, c in zip(res, r_cold, strict=True)
         )
     out["campaign_k1_star_range"] = [min(r.k1 for r in r_cold), max(r.k1 for r in r_cold)]
+
+    # A converging campaign (gamma, p1 from wrong guesses): K1* moves between engagements.
+    conv = converging_sequence(n_rep, seed=2)
+    default_c = LowLevelOptimizer(default_cfg)
+    cold_c = LowLevelOptimizer(cfg.replace(path="direct"))
+    t_dc, r_dc = _timed_runs(default_c, conv)
+    t_cc, r_cc = _timed_runs(cold_c, conv)
+    out["converging_default_ms"] = _median_ms(t_dc[1:])
+    out["converging_cold_ms"] = _median_ms(t_cc[1:])
+    out["converging_default_over_cold"] = out["converging_default_ms"] / out["converging_cold_ms"]
+    out["converging_default_n_lps_median"] = statistics.median(r.n_lps for r in r_dc[1:])
+    out["converging_same_k1"] = all(a.k1 == b.k1 for a, b in zip(r_dc, r_cc, strict=True))
+    out["converging_objective_rel_diff"] = max(
+        _rel(a.objective, b.objective) for a, b in zip(r_dc, r_cc, strict=True)
+    )
+    out["converging_k1_star"] = [r.k1 for r in r_cc]
     out["default_over_direct"] = out["bisection_default_ms"] / out["bisection_direct_ms"]
     out["default_over_rebuild"] = {
         s: out["bisection_default_ms"] / out["bisection_rebuild_ms"][s]
@@ -340,6 +374,9 @@ def format_table(results: dict) -> str:
         ("default-cold objective rel diff", results.get("default_objective_rel_diff")),
         ("same K1* warm / default vs cold",
          f"{results.get('warm_same_k1')} / {results.get('default_same_k1')}"),
+        ("converging campaign: default / cold", results.get("converging_default_over_cold")),
+        ("  LPs per default search (median)", results.get("converging_default_n_lps_median")),
+        ("  same K1* as cold bisection", results.get("converging_same_k1")),
         ("LPs per bisection", results.get("n_lps_per_bisection")),
         ("LP size at K1* (cols x rows, nnz)",
          f"{results.get('n_variables')} x {results.get('n_constraints')}, {results.get('nnz')}"),

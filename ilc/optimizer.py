@@ -776,7 +776,13 @@ class LowLevelOptimizer:
         outcomes: dict[int, LPOutcome] = {}
 
         def feasible(k1: int) -> bool | None:
-            out = run(k1)
+            t_lp = time.perf_counter()
+            try:
+                out = run(k1)
+            except Exception as exc:  # noqa: BLE001 - any solver failure becomes a status
+                out = LPOutcome(SOLVER_ERROR, time_s=time.perf_counter() - t_lp,
+                                message=f"{solver_name} failed at K1={k1}: "
+                                        f"{type(exc).__name__}: {exc}")
             outcomes[k1] = out
             log.append(CandidateLog(k1, out.status, out.time_s, out.objective, out.iterations))
             if out.status == OPTIMAL:

@@ -363,3 +363,28 @@ def test_predictions_match_output_error_model_simulation(ref_models, ref_result)
     n_u = slip.b.size + slip.nk - 1
     s2 = slip.simulate(u[k1:], y_past=0.9, u_past=u[k1 - n_u : k1])
     np.testing.assert_allclose(res.slip[k1:], s2, atol=1e-6)
+
+
+def test_solver_failure_gives_clear_status(ref_models, monkeypatch):
+    opt = LowLevelOptimizer()
+
+    def broken(inst):
+        raise RuntimeError("simulated HiGHS crash")
+
+    monkeypatch.setattr(opt._warm, "solve", broken)
+    res = opt.solve(ref_models, REFERENCE_GAMMA, REFERENCE_P1_BAR)
+    assert res.status == "solver_error" and not res.ok and res.command is None
+    assert "simulated HiGHS crash" in res.message and res.n_lps == 1
+
+
+def test_zero_coefficients_and_pure_delay_models(ref_models):
+    """A leading zero in b (an extra delay written as a coefficient) is the same model as nk+1."""
+    fill, slip_p, slip = ref_models
+    delayed = Model(b=np.concatenate([[0.0], fill.b]), f=np.asarray(fill.f), nk=0,
+                    u_offset=fill.u_offset)
+    a = LowLevelOptimizer(LowLevelConfig(path="direct")).solve(
+        ModelSet(delayed, slip_p, slip), REFERENCE_GAMMA, REFERENCE_P1_BAR)
+    b = LowLevelOptimizer(LowLevelConfig(path="direct")).solve(
+        ref_models, REFERENCE_GAMMA, REFERENCE_P1_BAR)
+    assert a.ok and b.ok and a.k1 == b.k1
+    assert a.objective == pytest.approx(b.objective, rel=1e-7)
