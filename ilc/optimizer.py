@@ -9,9 +9,13 @@ slip models for k >= K1 whose past values are the same LP variables (the state c
 the switch; 1g, 1h), the piston model z(k+1) = a z(k) + (1 - a) gamma u(k) with a slow
 arrival zdot(K1-N) <= epsilon (1d) at z(K1-N) = z_final (1e), p(K1) = p1 (1f), slip-rate and
 slip-acceleration limits (1i), 0 <= s <= 1 (1j), command bounds (1k) and pressure and position
-bounds (1l). :mod:`ilc.lp_direct` documents the rows exactly. ``K1* `` is the smallest
-feasible ``K1`` in the configured bracket, found by bisection (feasibility is assumed
-monotone in ``K1``); the optimal solution at ``K1*`` is returned.
+bounds (1l). :mod:`ilc.lp_direct` documents the rows exactly. ``K1*`` is the smallest
+feasible ``K1`` in the configured bracket (feasibility is assumed monotone in ``K1``): the
+first call bisects the bracket; later calls of the same optimizer start from the previous
+``K1*`` and gallop outward before bisecting (``LowLevelConfig.search``), 2 LPs when ``K1*``
+has not moved. The optimal solution at ``K1*`` is returned. Keep one
+:class:`LowLevelOptimizer` for a whole campaign: it caches the LP patterns, the compiled
+cvxpy problems and the persistent HiGHS models with their bases.
 
 Paths (``LowLevelConfig.path``):
 
