@@ -39,8 +39,9 @@ from ilc.optimizer import (
     ModelSet,
 )
 
-REFERENCE_GAMMA = 3.0
-"""Piston gain of the reference case, normalised travel per A."""
+REFERENCE_GAMMA = 0.2
+"""Piston gain of the reference case, normalised travel per bar (the piston model is driven
+by the predicted pressure, the optimizer's default): 1/gamma = 5 bar holds it at the plates."""
 REFERENCE_P1_BAR = 5.0
 """Switch pressure of the reference case, bar."""
 
@@ -124,7 +125,7 @@ def converging_sequence(n: int, seed: int = 0) -> list[tuple[ModelSet, float, fl
     seq = []
     for i in range(n):
         w = 0.7**i
-        gamma = REFERENCE_GAMMA + (1.5 - REFERENCE_GAMMA) * w
+        gamma = REFERENCE_GAMMA + (0.1 - REFERENCE_GAMMA) * w
         p1 = REFERENCE_P1_BAR + (4.0 - REFERENCE_P1_BAR) * w
         seq.append((models, gamma, p1))
         models = perturb_models(models, rng)

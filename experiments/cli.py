@@ -83,6 +83,21 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, required=True, help="output folder")
     _add_plant_options(p)
 
+    p = sub.add_parser("campaign", help="a learning campaign on the simulated bench")
+    p.add_argument("--iterations", type=_positive_int("--iterations"), default=None,
+                   help="optimized engagements after the feed-forward one (default 12)")
+    p.add_argument("--out", type=Path, default=None, help="result folder")
+    p.add_argument("--resume", type=Path, default=None, metavar="DIR",
+                   help="continue the campaign checkpointed in DIR")
+    p.add_argument("--inner-loop", choices=("none", "compound", "fuzzy-pid"), default="none",
+                   help="inner pressure loop under the learning controller")
+    p.add_argument("--solver", choices=("CLARABEL", "HIGHS", "OSQP"), default=None,
+                   type=str.upper, help="LP solver (default: the configured one)")
+    p.add_argument("--no-plots", action="store_true", help="do not write figures")
+    p.add_argument("--force", action="store_true", help="overwrite a campaign in --out")
+    p.add_argument("--quiet", action="store_true", help="no progress bar or summary")
+    _add_plant_options(p)
+
     p = sub.add_parser("bench", help="benchmarks: solver timing, simulator and estimator speed")
     p.add_argument("--out", type=Path, required=True, help="output folder (bench.json)")
     p.add_argument("--repeats", type=_positive_int("--repeats"), default=20)
@@ -100,6 +115,9 @@ def main(argv: list[str] | None = None) -> int:
         if args.command == "engage":
             from experiments.engage import run_engage
             return run_engage(args)
+        if args.command == "campaign":
+            from experiments.campaign import cli_campaign
+            return cli_campaign(args)
         if args.command == "bench":
             from benchmarks.run import run_bench
             return run_bench(args)

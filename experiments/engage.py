@@ -33,7 +33,7 @@ def run_engage(args: argparse.Namespace) -> int:
         command = load_profile(args.file)
         kind = args.kind
         if kind == "pressure":
-            from ilc.pressure_loop import default_pressure_loop
+            from experiments.valve import default_pressure_loop
             loop = default_pressure_loop(cfg)
     bench = make_bench(cfg, seed=args.seed, pressure_loop=loop)
     e = bench.engage(command, ts, kind=kind)

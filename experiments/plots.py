@@ -71,3 +71,90 @@ def _save(fig, path: str | Path) -> Path:
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
+
+
+def plot_campaign(state, out: str | Path) -> list[Path]:
+    """The campaign figures of the core paper: Figs. 5, 6 and 7.
+
+    ``engagements.png``: pressure, slip and torque of iterations 1, 3 and the last;
+    ``learning.png``: 1/gamma and p1 against iteration; ``predictions.png``: measured and
+    predicted pressure and slip of the first and last iteration; ``performance.png``:
+    engagement time and jerk against iteration.
+    """
+    out = Path(out)
+    tr = state.traces
+    rows = [r for r in state.rows if r["iteration"] >= 1]
+    last = rows[-1]["iteration"] if rows else 0
+    picks = sorted({i for i in (1, 3, last) if 1 <= i <= last})
+    paths = []
+    fig, ax = plt.subplots(1, 3, figsize=(13, 4))
+    for i in picks:
+        p = f"it{i:02d}_"
+        ax[0].plot(tr[p + "measured_t"], tr[p + "measured_pressure_bar"], lw=0.8, label=f"it {i}")
+        ax[1].plot(tr[p + "true_t"], tr[p + "true_slip"], lw=1, label=f"it {i}")
+        ax[2].plot(tr[p + "true_t"], tr[p + "true_torque_nm"], lw=1, label=f"it {i}")
+    for a, yl in zip(ax, ("pressure [bar]", "slip [-]", "torque [N m]"), strict=True):
+        a.set_xlabel("time [s]")
+        a.set_ylabel(yl)
+        a.grid(alpha=0.3)
+    ax[0].legend(fontsize=8)
+    fig.suptitle(f"{state.bench_config.temperature_c:g} C, {state.bench_config.inertia_kgm2:g} "
+                 "kg m2: engagements during learning")
+    fig.tight_layout()
+    paths.append(_save(fig, out / "engagements.png"))
+
+    it = np.array([r["iteration"] for r in state.rows])
+    gamma = np.array([r["gamma"] for r in state.rows], dtype=float)
+    p1 = np.array([r["p1_bar"] for r in state.rows], dtype=float)
+    fig, ax1 = plt.subplots(figsize=(6, 4))
+    ax1.plot(it, 1.0 / gamma, "k.-", label="1/gamma")
+    ax1.set_xlabel("iteration")
+    ax1.set_ylabel("1/gamma [command units]")
+    ax2 = ax1.twinx()
+    ax2.plot(it, p1, ".-", color="0.5", label="p1")
+    ax2.set_ylabel("p1 [bar]")
+    fig.legend(loc="upper right", fontsize=8)
+    fig.tight_layout()
+    paths.append(_save(fig, out / "learning.png"))
+
+    fig, ax = plt.subplots(2, 1, figsize=(8, 7), sharex=True)
+    ts = state.controller.sample_time_s
+    for i, style in ((1, "--"), (last, "-")):
+        p = f"it{i:02d}_"
+        if p + "predicted_pressure_bar" not in tr:
+            continue
+        pred_p = tr[p + "predicted_pressure_bar"]
+        tk = np.arange(pred_p.size) * ts
+        ax[0].plot(tr[p + "measured_t"], tr[p + "measured_pressure_bar"], lw=0.6,
+                   label=f"measured it {i}")
+        ax[0].plot(tk, pred_p, style, lw=1.4, label=f"predicted it {i}")
+        ax[1].plot(tr[p + "measured_t"], _slip(tr, p), lw=0.6, label=f"measured it {i}")
+        ax[1].plot(tk, tr[p + "predicted_slip"], style, lw=1.4, label=f"predicted it {i}")
+    ax[0].set_ylabel("pressure [bar]")
+    ax[1].set_ylabel("slip [-]")
+    ax[1].set_xlabel("time [s]")
+    for a in ax:
+        a.legend(fontsize=7)
+        a.grid(alpha=0.3)
+    fig.tight_layout()
+    paths.append(_save(fig, out / "predictions.png"))
+
+    fig, ax = plt.subplots(1, 2, figsize=(10, 3.6))
+    ax[0].plot(it, [r["engagement_time_s"] for r in state.rows], "k.-")
+    ax[0].set_ylabel("engagement time [s]")
+    ax[1].semilogy(it, [r["max_abs_jerk"] for r in state.rows], "k.-", label="max |jerk|")
+    ax[1].axhline(state.rows[-1]["jerk_limit"], color="r", ls="--", label="limit")
+    ax[1].set_ylabel("max |jerk| [rad/s^3]")
+    ax[1].legend(fontsize=8)
+    for a in ax:
+        a.set_xlabel("iteration")
+        a.grid(alpha=0.3)
+    fig.tight_layout()
+    paths.append(_save(fig, out / "performance.png"))
+    return paths
+
+
+def _slip(tr: dict, prefix: str) -> np.ndarray:
+    w_in = tr[prefix + "measured_speed_in_rad_s"]
+    w_out = tr[prefix + "measured_speed_out_rad_s"]
+    return (w_in - w_out) / np.where(w_in > 0, w_in, np.nan)

@@ -15,16 +15,17 @@ block      rows                meaning
 ``P2``     k = K1..K-1         slip-phase pressure model; its past p and u are the same
                                variables as phase 1 (the state carried across the switch)
 ``S``      k = K1..K-1         slip model; past slips before K1 held at ``s_init``
-``Z``      k = 0..K1-N-1       piston: z(k+1) - a z(k) - (1 - a) gamma u(k) = 0
-``ZD``     1 row               (1d) 2 pi f_z (gamma u(K1-N) - z(K1-N)) <= epsilon
+``Z``      k = 0..K1-N-1       piston: z(k+1) - a z(k) - (1 - a) gamma v(k) = 0
+``ZD``     1 row               (1d) 2 pi f_z (gamma v(K1-N) - z(K1-N)) <= epsilon
 ``DU``     k = 1..K-1          u(k) - u(k-1) - d+(k) + d-(k) = 0
 ``SD``     k = K1+1..K-1       (1i) |s(k) - s(k-1)| <= sdot_max Ts
 ``SDD``    k = K1+2..K-1       (1i) |s(k) - 2 s(k-1) + s(k-2)| <= sddot_max Ts^2
 =========  ==================  ======================================================
 
-The column bounds carry (1e) z(K1-N) = z_final, (1f) p(K1) = p1, (1j) 0 <= s <= 1,
-(1k) the command bounds and (1l) the pressure and position bounds. The cost is (1a):
-1 on every slip, beta on every d+ and d-.
+where v is the predicted pressure p (``LowLevelConfig.piston_input = "pressure"``, the
+default) or the command u (``"command"``). The column bounds carry (1e) z(K1-N) = z_final,
+(1f) p(K1) = p1, (1j) 0 <= s <= 1, (1k) the command bounds and (1l) the pressure and
+position bounds. The cost is (1a): 1 on every slip, beta on every d+ and d-.
 
 The matrix pattern depends only on ``K1``, the configuration and the model orders; its
 values are an affine function of the parameter vector ``theta = [1, f1, b1, f2, b2, fs,
@@ -237,14 +238,15 @@ class LPStructure:
 
         a = math.exp(-2.0 * math.pi * cfg.piston_pole_hz * cfg.sample_time_s)
         w = 2.0 * math.pi * cfg.piston_pole_hz
+        c_drive = cp if cfg.piston_input == "pressure" else cu  # what moves the piston model
         ms = np.arange(m_c)
         r = row0 + ms
         add(r, cz + ms + 1, 0, 1.0)
         add(r, cz + ms, 0, -a)
-        add(r, cu + ms, t_g, -(1.0 - a))
+        add(r, c_drive + ms, t_g, -(1.0 - a))
         blocks["Z"] = (row0, row0 + m_c)
         row0 += m_c
-        add([row0], cu + m_c, t_g, w)
+        add([row0], c_drive + m_c, t_g, w)
         add([row0], cz + m_c, 0, -w)
         blocks["ZD"] = (row0, row0 + 1)
         row0 += 1
@@ -478,6 +480,38 @@ _HIGHS_STATUS: dict[str, str] = {
 }
 
 
+_BANNER_SHOWN = False
+
+
+def new_highs():
+    """A ``highspy.Highs`` instance, without the banner HiGHS prints on stdout.
+
+    HiGHS writes its copyright line from C++ the first time an instance is created in a
+    process, before any option can switch logging off; it would corrupt the CLI's output.
+    The first construction therefore runs with the process's stdout file descriptor
+    pointed at ``/dev/null``.
+    """
+    import os
+    import sys
+
+    import highspy
+
+    global _BANNER_SHOWN
+    if _BANNER_SHOWN:
+        return highspy.Highs()
+    sys.stdout.flush()
+    saved = os.dup(1)
+    try:
+        with open(os.devnull, "w") as null:
+            os.dup2(null.fileno(), 1)
+            h = highspy.Highs()
+    finally:
+        os.dup2(saved, 1)
+        os.close(saved)
+    _BANNER_SHOWN = True
+    return h
+
+
 def _highs_options(h, time_limit_s: float, presolve: bool) -> None:
     h.setOptionValue("output_flag", False)
     h.setOptionValue("solver", "simplex")
@@ -513,10 +547,8 @@ def solve_highs_cold(inst: LPInstance, time_limit_s: float = 10.0, highs=None) -
     highs : highspy.Highs, optional
         An instance to reuse (its model and basis are replaced, so the solve is cold).
     """
-    import highspy
-
     t0 = time.perf_counter()
-    h = highs if highs is not None else highspy.Highs()
+    h = highs if highs is not None else new_highs()
     _highs_options(h, time_limit_s, presolve=True)
     inst.pass_to(h)
     try:
@@ -557,14 +589,12 @@ class WarmHighsPool:
 
     def solve(self, inst: LPInstance) -> LPOutcome:
         """Solve ``inst`` on the persistent model of its ``K1`` (cold the first time)."""
-        import highspy
-
         t0 = time.perf_counter()
         st = inst.structure
         key = (st.k1, st.k2, st.n_contact, st.orders, st.n_col, st.n_row)
         slot = self.slots.get(key)
         if slot is None:
-            slot = _WarmSlot(highspy.Highs())
+            slot = _WarmSlot(new_highs())
             _highs_options(slot.highs, self.time_limit_s, presolve=True)
             self.slots[key] = slot
         h = slot.highs

@@ -61,6 +61,7 @@ from ilc.lp_direct import (
     LPStructure,
     PhaseModel,
     WarmHighsPool,
+    new_highs,
     solve_highs_cold,
 )
 
@@ -121,6 +122,12 @@ class LowLevelConfig:
         Piston position at arrival (1e), normalised travel.
     piston_pole_hz : float
         Pole of the first-order piston model, Hz.
+    piston_input : {"pressure", "command"}
+        What drives the piston model ``z = gamma LP(.)``: the predicted clutch pressure
+        (default) or the command itself. The pressure is what moves the piston, so with
+        ``"pressure"`` 1/gamma is a holding pressure in bar near the kiss point, the same
+        whether the command is a current or a pressure target; with ``"command"`` it is in
+        command units, as a literal reading of the paper.
     beta : float
         Weight of sum |du| in (1a), per command unit.
     sdot_max_per_s : float
@@ -165,6 +172,7 @@ class LowLevelConfig:
     epsilon_per_s: float = 0.5
     z_final: float = 1.0
     piston_pole_hz: float = 1.0
+    piston_input: str = "pressure"
     beta: float = 0.05
     sdot_max_per_s: float = 1.5
     sddot_max_per_s2: float = 12.0
@@ -222,6 +230,9 @@ class LowLevelConfig:
                 f"LowLevelConfig.p_ub_bar ({self.p_ub_bar}) < p_lb_bar ({self.p_lb_bar}): "
                 "negative bounds width"
             )
+        if self.piston_input not in ("pressure", "command"):
+            raise ValueError("LowLevelConfig.piston_input must be 'pressure' or 'command', "
+                             f"got {self.piston_input!r}")
         if self.solver.upper() not in SOLVERS:
             raise ValueError(f"LowLevelConfig.solver must be one of {SOLVERS}, got {self.solver!r}")
         if self.search not in SEARCHES:
@@ -475,6 +486,7 @@ class CvxpyLP:
 
         a, w = self.a, self.w
         gz, gd, p1 = param("gz"), param("gd"), param("p1")
+        drive = p if cfg.piston_input == "pressure" else u
         ts = cfg.sample_time_s
         cons += [
             u >= cfg.u_lb,
@@ -486,8 +498,8 @@ class CvxpyLP:
             s <= 1,
             z[0] == 0,
             z[m_c] == cfg.z_final,
-            z[1:] == a * z[:-1] + gz * u[:m_c],
-            gd * u[m_c] - w * z[m_c] <= cfg.epsilon_per_s,
+            z[1:] == a * z[:-1] + gz * drive[:m_c],
+            gd * drive[m_c] - w * z[m_c] <= cfg.epsilon_per_s,
             cp.diff(s) <= cfg.sdot_max_per_s * ts,
             cp.diff(s) >= -cfg.sdot_max_per_s * ts,
             s[2:] - 2 * s[1:-1] + s[:-2] <= cfg.sddot_max_per_s2 * ts**2,
@@ -530,6 +542,7 @@ class CvxpyLP:
         t0 = time.perf_counter()
         opts: dict = {}
         if solver == "HIGHS":
+            new_highs()  # consume HiGHS's once-per-process banner silently
             opts = dict(time_limit=cfg.time_limit_per_lp_s, warm_start=False,
                         highs_options={"presolve": "on", "solver": "simplex",
                                        "simplex_strategy": 1})
@@ -690,9 +703,7 @@ class LowLevelOptimizer:
                 return self._warm.solve(inst)
             if path == "direct":
                 if self._cold_highs is None:
-                    import highspy
-
-                    self._cold_highs = highspy.Highs()
+                    self._cold_highs = new_highs()
                 return solve_highs_cold(inst, cfg.time_limit_per_lp_s, self._cold_highs)
             if path == "cvxpy":
                 key = (k1, data.orders)

@@ -48,8 +48,8 @@ class BenchConfig:
     temperature_c: float = _p(40.0, "degC", "ILC", "Oil temperature (40 and 70 C in [ILC]).")
     inertia_kgm2: float = _p(8.4, "kg m2", "ILC", "Output (load) inertia; [ILC] uses 8.4 and 28.6.")
     input_speed_rad_s: float = _p(
-        70.0, "rad/s", "DES",
-        "Input drum speed, held constant by the motor (~670 rpm, first gear).")
+        50.0, "rad/s", "DES",
+        "Input drum speed, held constant by the motor (~480 rpm at the first-gear clutch).")
     load_torque_nm: float = _p(0.0, "N m", "DES", "Constant load torque on the output shaft.")
     load_damping_nms_per_rad: float = _p(
         0.02, "N m s/rad", "DES", "Viscous bearing loss on the output shaft.")
@@ -99,7 +99,7 @@ class BenchConfig:
         1.10e-3, "m", "FFH", "Spool travel at which P-A opens (overlap: the dead zone).")
     spool_stroke_max_m: float = _p(1.6e-3, "m", "FFH", "Maximum spool travel.")
     supply_edge_width_m: float = _p(
-        0.016, "m", "DES", "Area gradient of the P-A metering edge (8 mm2 fully open).")
+        0.03, "m", "DES", "Area gradient of the P-A metering edge (15 mm2 fully open).")
     tank_edge_width_m: float = _p(0.016, "m", "DES", "Area gradient of the A-T metering edge.")
     valve_bleed_m3: float = _p(
         1.1e-12, "m3", "DES",
@@ -121,7 +121,7 @@ class BenchConfig:
     line_volume_m3: float = _p(1.5e-5, "m3", "DES", "Oil volume between valve and feed orifice.")
     line_length_m: float = _p(0.8, "m", "DES", "Length of the drilled feed passages.")
     line_diameter_m: float = _p(
-        4.0e-3, "m", "DES", "Diameter of the feed passages (laminar, Hagen-Poiseuille).")
+        4.5e-3, "m", "DES", "Diameter of the feed passages (laminar, Hagen-Poiseuille).")
     feed_orifice_area_m2: float = _p(
         2.0e-5, "m2", "DES", "Rotary-feed orifice area (turbulent part of the line loss).")
     chamber_dead_volume_m3: float = _p(
@@ -132,23 +132,27 @@ class BenchConfig:
 
     # --- piston ----------------------------------------------------------------------
     piston_area_m2: float = _p(
-        0.0176, "m2", "FFH", "Piston annulus, 195 mm piston and 125 mm rod diameter (Table 1).")
+        0.010, "m2", "DES", "Piston annulus area (outer/inner radius ~ 95/73 mm).")
     return_spring_preload_n: float = _p(
-        2500.0, "N", "DES", "Return spring preload (1.4 bar on the piston).")
-    return_spring_rate_n_per_m: float = _p(1.5e5, "N/m", "DES", "Return spring stiffness.")
+        1000.0, "N", "DES", "Return spring preload (1 bar on the piston).")
+    return_spring_rate_n_per_m: float = _p(
+        1.0e6, "N/m", "DES",
+        "Return spring stiffness: the kiss point is at 3 bar, so the piston follows the "
+        "pressure like a first-order lag (time constant R_line A^2 / k, ~0.3 s at 40 C, "
+        "~0.1 s at 70 C), as the 1 Hz piston model of [ILC] section V-A assumes.")
     piston_gap_m: float = _p(
         2.0e-3, "m", "FFH", "Piston stroke to the plates ([FFH] Table 1 has 1.3 mm).")
     cushion_stiffness_n_per_m: float = _p(
         3.0e7, "N/m", "DES",
-        "Stiffness of the plate pack's cushion (wave) springs after contact: 0.6 mm "
+        "Stiffness of the plate pack's cushion (wave) springs after contact: 0.33 mm "
         "compression at 10 bar net; it makes the torque rise progressive.")
     piston_damping_ns_per_m: float = _p(
-        3.0e4, "N s/m", "DES", "Seal friction and squeeze film at 40 C, scaled with viscosity.")
+        1.0e4, "N s/m", "DES", "Seal friction and squeeze film at 40 C, scaled with viscosity.")
 
     # --- friction pack ---------------------------------------------------------------
-    friction_surfaces: int = _p(10, "-", "DES", "Number of friction surfaces (5 discs).")
-    friction_radius_outer_m: float = _p(0.105, "m", "DES", "Outer radius of the friction lining.")
-    friction_radius_inner_m: float = _p(0.080, "m", "DES", "Inner radius of the friction lining.")
+    friction_surfaces: int = _p(14, "-", "DES", "Number of friction surfaces (7 discs).")
+    friction_radius_outer_m: float = _p(0.120, "m", "DES", "Outer radius of the friction lining.")
+    friction_radius_inner_m: float = _p(0.090, "m", "DES", "Inner radius of the friction lining.")
     friction_mu_slip_speed_rad_s: tuple[float, ...] = _p(
         (0.0, 2.0, 10.0, 30.0, 100.0), "rad/s", "DES",
         "Slip speeds of the friction-coefficient table (as Modelica's Clutch mu_pos).")

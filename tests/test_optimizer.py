@@ -81,16 +81,18 @@ def check_prediction(res, models, gamma, p1, cfg: LowLevelConfig, s_init=0.9, to
     assert np.all(sl >= -tol) and np.all(sl <= 1 + tol)
     assert np.max(np.abs(np.diff(sl))) <= cfg.sdot_max_per_s * ts + tol
     assert np.max(np.abs(np.diff(sl, 2))) <= cfg.sddot_max_per_s2 * ts**2 + tol
-    # piston: z(k+1) = a z(k) + (1 - a) gamma u(k), z(0) = 0, (1d), (1e), (1l) for z
+    # piston: z(k+1) = a z(k) + (1 - a) gamma v(k), z(0) = 0, (1d), (1e), (1l) for z, driven
+    # by the predicted pressure (default) or the command
+    v = p if cfg.piston_input == "pressure" else u
     a = math.exp(-2 * math.pi * cfg.piston_pole_hz * ts)
     z = np.zeros(m_c + 1)
     for k in range(m_c):
-        z[k + 1] = a * z[k] + (1 - a) * gamma * u[k]
+        z[k + 1] = a * z[k] + (1 - a) * gamma * v[k]
     np.testing.assert_allclose(res.position[: m_c + 1], z, atol=1e-6)
     assert np.all(np.isnan(res.position[m_c + 1 :]))
     assert z[m_c] == pytest.approx(cfg.z_final, abs=1e-6)
     assert np.all(z >= -tol) and np.all(z <= cfg.z_final + tol)
-    zdot = 2 * math.pi * cfg.piston_pole_hz * (gamma * u[m_c] - z[m_c])
+    zdot = 2 * math.pi * cfg.piston_pole_hz * (gamma * v[m_c] - z[m_c])
     assert zdot <= cfg.epsilon_per_s + 1e-5
     assert res.t_start_pred_s == pytest.approx(m_c * ts)
     # (1a) the reported objective is the cost of the returned trajectories
@@ -113,6 +115,7 @@ def toy_case():
     press = Model(b=np.array([1.0]), f=np.array([]))
     slip = Model(b=np.array([-0.5]), f=np.array([]), y_offset=0.5)
     cfg = LowLevelConfig(k2_star=30, n_contact=3, k1_min=4, k1_max=40, beta=0.0,
+                         piston_input="command",
                          sdot_max_per_s=5.0, sddot_max_per_s2=1e4, epsilon_per_s=100.0,
                          u_lb=0.0, u_ub=2.0)
     a = math.exp(-2 * math.pi * cfg.sample_time_s)

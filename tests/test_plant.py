@@ -19,8 +19,8 @@ def fill_then(seq_a, fill_a=0.5, fill_s=1.0):
 
 
 def ramp_command(dt=0.01):
-    """Fill pulse, low hold, rising ramp, full current: one engagement of ~1.8 s."""
-    return np.concatenate([np.full(15, 1.2), np.full(5, 0.3), np.linspace(0.3, 0.9, 120),
+    """Fill pulse, hold near the kiss point, rising ramp, full current: ~1.8 s."""
+    return np.concatenate([np.full(4, 1.2), np.full(16, 0.33), np.linspace(0.33, 0.9, 120),
                            np.full(40, 1.2)])
 
 
@@ -128,7 +128,8 @@ def test_momentum_balance_of_the_output_shaft(ramp_40):
 
 
 def test_filling_is_slower_in_cold_oil():
-    cmd = ramp_command()
+    """A 0.5 A (~6 bar) fill: the laminar feed passage is ~3x more resistive at 40 C."""
+    cmd = np.full(100, 0.5)
     t40 = make_bench(temperature_c=40.0).engage(cmd, 0.01, kind="current").truth.contact_time_s
     t70 = make_bench(temperature_c=70.0).engage(cmd, 0.01, kind="current").truth.contact_time_s
     assert t40 > 1.4 * t70

@@ -1,0 +1,383 @@
+"""The two-level learning controller (core paper Fig. 1).
+
+The high level holds three models (filling-phase pressure, slip-phase pressure, slip), the
+piston-model gain gamma and the transition pressure p1. Before an engagement the low level
+(:class:`~ilc.optimizer.LowLevelOptimizer`) turns them into a command; after it the high
+level detects the contact time and the slip at K1* from the measured speeds, updates gamma
+and p1 (eqs. 2, 3) and re-estimates the models from the phase-segmented batch.
+
+The controller only ever sees a :class:`~plant.interface.Measurement`: what a transmission
+measures. Data path: measurement -> :func:`model_data` (10 ms, the models' sample time) ->
+estimators -> models -> optimizer -> command.
+"""
+
+from __future__ import annotations
+
+import copy
+import logging
+import math
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from identification import BatchRecursiveOE, block_average, nrmse_fit
+from identification.segments import lockup_index, split_engagement
+from ilc.learning import LearningLaws, detect_contact, slip_at, update_inverse_gamma, update_p1
+from ilc.optimizer import LowLevelConfig, LowLevelOptimizer, LowLevelResult, ModelSet
+from plant.interface import Measurement, normalized_slip
+
+log = logging.getLogger("ilc")
+
+COMMAND_KINDS = ("current", "pressure")
+
+
+@dataclass(frozen=True)
+class FeedforwardProfile:
+    """The plain fill pulse and ramp of the first (identification) engagement.
+
+    Levels in command units (A or bar), durations in s.
+    """
+
+    fill_level: float = 1.2
+    fill_s: float = 0.04
+    hold_level: float = 0.33
+    hold_s: float = 0.1
+    ramp_to: float = 0.75
+    ramp_s: float = 1.1
+    end_level: float = 1.2
+    end_s: float = 0.3
+
+    def command(self, sample_time_s: float) -> np.ndarray:
+        """The profile sampled at ``sample_time_s``."""
+        def n(d: float) -> int:
+            return int(round(d / sample_time_s))
+
+        return np.concatenate([
+            np.full(n(self.fill_s), self.fill_level), np.full(n(self.hold_s), self.hold_level),
+            np.linspace(self.hold_level, self.ramp_to, n(self.ramp_s)),
+            np.full(n(self.end_s), self.end_level)])
+
+
+@dataclass(frozen=True)
+class ControllerConfig:
+    """Everything the learning controller is configured with.
+
+    Attributes
+    ----------
+    command_kind : {"current", "pressure"}
+        What the LP optimizes: the valve current (A) or, with an inner pressure loop on the
+        bench, the pressure command (bar).
+    low_level : LowLevelConfig
+        The optimizer's horizon, bounds, weights and solver.
+    laws : LearningLaws
+        Gains of eqs. (2) and (3).
+    gamma0 : float
+        Initial piston-model gain, normalised travel per command unit.
+    p1_0_bar : float
+        Initial transition pressure, bar.
+    nb, nf, nk : int
+        Structure of the three output-error models (third order, same small delay).
+    forgetting, passes : float, int
+        Batch recursive OE settings (per-batch forgetting factor, passes per batch).
+    feedforward : FeedforwardProfile
+        The first engagement's command.
+    tail_ramp_s, tail_hold_s : float
+        After the LP horizon the command ramps to its upper bound in ``tail_ramp_s`` and
+        holds it for ``tail_hold_s`` to clamp the locked clutch, s.
+    """
+
+    command_kind: str = "current"
+    low_level: LowLevelConfig = field(default_factory=LowLevelConfig)
+    laws: LearningLaws = field(default_factory=LearningLaws)
+    gamma0: float = 1.0
+    p1_0_bar: float = 6.0
+    nb: int = 3
+    nf: int = 3
+    nk: int = 1
+    forgetting: float = 0.7
+    passes: int = 30
+    feedforward: FeedforwardProfile = field(default_factory=FeedforwardProfile)
+    tail_ramp_s: float = 0.1
+    tail_hold_s: float = 0.2
+
+    def __post_init__(self) -> None:
+        if self.command_kind not in COMMAND_KINDS:
+            raise ValueError(f"command_kind must be one of {COMMAND_KINDS}, "
+                             f"got {self.command_kind!r}")
+        for name in ("gamma0", "p1_0_bar", "tail_ramp_s", "tail_hold_s"):
+            v = getattr(self, name)
+            if not isinstance(v, int | float) or not math.isfinite(v) or v < 0:
+                raise ValueError(f"{name} must be a finite number >= 0, got {v!r}")
+        if self.gamma0 <= 0:
+            raise ValueError(f"gamma0 must be > 0, got {self.gamma0!r}")
+        if not 0 < self.forgetting <= 1:
+            raise ValueError(f"forgetting must be in (0, 1], got {self.forgetting!r}")
+
+    def replace(self, **changes) -> ControllerConfig:
+        """A validated copy with some fields changed."""
+        return replace(self, **changes)
+
+
+@dataclass
+class Plan:
+    """One planned engagement: the LP result and the command sent to the bench.
+
+    Attributes
+    ----------
+    result : LowLevelResult
+        The optimizer's answer for this engagement (its own status).
+    used : LowLevelResult or None
+        The result whose command was used: ``result`` if feasible, else the last feasible
+        one (None for the feed-forward engagement).
+    command : ndarray
+        The command sent, LP horizon plus the lock-up tail, command units.
+    fallback : bool
+        True when the LP had no answer and the last feasible command was reused.
+    """
+
+    result: LowLevelResult | None
+    used: LowLevelResult | None
+    command: np.ndarray
+    fallback: bool = False
+
+    @property
+    def k1(self) -> int | None:
+        """K1* of the command used, samples."""
+        return None if self.used is None else self.used.k1
+
+    @property
+    def t_start_pred_s(self) -> float:
+        """Predicted contact time of the command used, s."""
+        return math.nan if self.used is None else self.used.t_start_pred_s
+
+
+@dataclass
+class LearnReport:
+    """What the high level measured and changed after one engagement."""
+
+    t_start_s: float
+    t_start_pred_s: float
+    s1: float
+    k1: int | None
+    gamma_before: float
+    gamma: float
+    p1_before_bar: float
+    p1_bar: float
+    pressure_fit_pct: float
+    slip_fit_pct: float
+    estimation_time_s: float
+    model_updates: dict[str, str]
+
+
+def model_data(measurement: Measurement, command: np.ndarray, sample_time_s: float
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Measured signals on the models' time base: command, pressure (bar) and slip.
+
+    Sample k of the output is the mean of the sensor samples in ``[k Ts, (k+1) Ts)``, the
+    interval over which command sample k is held.
+    """
+    factor = int(round(sample_time_s / measurement.sample_time_s))
+    if factor < 1 or abs(factor * measurement.sample_time_s - sample_time_s) > 1e-9:
+        raise ValueError("the model sample time must be a multiple of the sensor sample time")
+    p = block_average(measurement.pressure_bar, factor)
+    s = block_average(normalized_slip(measurement.speed_in_rad_s, measurement.speed_out_rad_s),
+                      factor)
+    n = min(p.size, s.size, np.asarray(command).size)
+    return np.asarray(command, dtype=float)[:n], p[:n], s[:n]
+
+
+class LearningController:
+    """Reference-free learning controller: LP low level, learning laws and OE estimators.
+
+    Parameters
+    ----------
+    config : ControllerConfig, optional
+
+    Attributes
+    ----------
+    gamma, p1_bar : float
+        Current piston-model gain and transition pressure.
+    models : ModelSet or None
+        Current models (None before :meth:`initialise`).
+    """
+
+    def __init__(self, config: ControllerConfig | None = None) -> None:
+        self.config = config or ControllerConfig()
+        cfg = self.config
+        self.optimizer = LowLevelOptimizer(cfg.low_level)
+        self.gamma = float(cfg.gamma0)
+        self.p1_bar = float(cfg.p1_0_bar)
+        ts = cfg.low_level.sample_time_s
+        self.estimators = {
+            name: BatchRecursiveOE(cfg.nb, cfg.nf, cfg.nk, sample_time_s=ts,
+                                   forgetting=cfg.forgetting, passes=cfg.passes,
+                                   offset="input")
+            for name in ("filling_pressure", "slip_pressure", "slip")}
+        self.last_feasible: LowLevelResult | None = None
+
+    # -------------------------------------------------------------------------------
+    @property
+    def sample_time_s(self) -> float:
+        """The models' and the command's sample time, s."""
+        return self.config.low_level.sample_time_s
+
+    @property
+    def models(self) -> ModelSet | None:
+        """The three current models, or None before the first estimate."""
+        ms = [self.estimators[n].model for n in ("filling_pressure", "slip_pressure", "slip")]
+        return None if any(m is None for m in ms) else ModelSet(*ms)
+
+    def with_tail(self, command: np.ndarray) -> np.ndarray:
+        """Append the lock-up tail: ramp to the command's upper bound, then hold it."""
+        cfg = self.config
+        ts = self.sample_time_s
+        top = cfg.low_level.u_ub
+        ramp = np.linspace(command[-1], top, max(int(round(cfg.tail_ramp_s / ts)), 1) + 1)[1:]
+        hold = np.full(int(round(cfg.tail_hold_s / ts)), top)
+        return np.clip(np.concatenate([command, ramp, hold]), cfg.low_level.u_lb,
+                       cfg.low_level.u_ub)
+
+    # -------------------------------------------------------------------------------
+    def feedforward_plan(self) -> Plan:
+        """The first engagement: the plain fill pulse and ramp."""
+        cfg = self.config
+        cmd = np.clip(cfg.feedforward.command(self.sample_time_s), cfg.low_level.u_lb,
+                      cfg.low_level.u_ub)
+        return Plan(result=None, used=None, command=cmd)
+
+    def plan(self) -> Plan:
+        """Optimize the next command (bisection over K1, one LP per candidate).
+
+        If the LP has no answer (no feasible K1, solver failure, refused model) the last
+        feasible command is reused and the fact logged; before any feasible answer the
+        feed-forward command is used.
+        """
+        if self.models is None:
+            raise RuntimeError("initialise() the models with a feed-forward engagement first")
+        res = self.optimizer.solve(self.models, self.gamma, self.p1_bar,
+                                   s_init=self.config.laws.s1_target)
+        if res.ok:
+            self.last_feasible = res
+            return Plan(result=res, used=res, command=self.with_tail(res.command))
+        if self.last_feasible is not None:
+            log.warning("low level: %s (%s); keeping the last feasible command (K1*=%s)",
+                        res.status, res.message, self.last_feasible.k1)
+            return Plan(result=res, used=self.last_feasible,
+                        command=self.with_tail(self.last_feasible.command), fallback=True)
+        log.warning("low level: %s (%s) and no feasible command yet; repeating the "
+                    "feed-forward engagement", res.status, res.message)
+        ff = self.feedforward_plan()
+        return Plan(result=res, used=None, command=ff.command, fallback=True)
+
+    # -------------------------------------------------------------------------------
+    def learn(self, plan: Plan, measurement: Measurement) -> LearnReport:
+        """High level after one engagement: detect, learn gamma and p1, re-estimate models.
+
+        Parameters
+        ----------
+        plan : Plan
+            The plan whose command was applied.
+        measurement : Measurement
+            What the sensors saw (nothing else reaches the controller).
+        """
+        import time
+
+        cfg = self.config
+        ts = self.sample_time_s
+        u, p, s = model_data(measurement, plan.command, ts)
+        if not (np.all(np.isfinite(p)) and np.all(np.isfinite(s))):
+            log.warning("measurement has NaN samples: models and learning laws left unchanged")
+            return self._report(plan, math.nan, math.nan, math.nan, math.nan, 0.0,
+                                {"all": "refused: NaN in the measurement"})
+        t_start = detect_contact(measurement.t, measurement.speed_in_rad_s,
+                                 measurement.speed_out_rad_s)
+        used = plan.used
+        n_contact = cfg.low_level.n_contact
+        if used is not None:
+            k1 = int(used.k1)
+            s1 = slip_at(measurement.t, measurement.slip, k1 * ts)
+        else:
+            k1 = None
+            s1 = math.nan
+        # prediction fits before the update (the LP's predictions used this very command)
+        pressure_fit = slip_fit = math.nan
+        if used is not None:
+            kk = min(used.pressure_bar.size, p.size)
+            pressure_fit = float(nrmse_fit(p[:kk], used.pressure_bar[:kk]))
+            end = lockup_index(s[:kk], k1) or kk
+            if end - k1 > 3:
+                slip_fit = float(nrmse_fit(s[k1:end], used.slip[k1:end]))
+        # learning laws (only from an optimized engagement: they need t*_start and K1*)
+        gamma_before, p1_before = self.gamma, self.p1_bar
+        if used is not None and not plan.fallback:
+            inv = update_inverse_gamma(1.0 / self.gamma, used.t_start_pred_s, t_start, cfg.laws)
+            self.gamma = 1.0 / inv
+            self.p1_bar = update_p1(self.p1_bar, s1, cfg.laws)
+        # re-estimate the three models on their segments
+        t0 = time.perf_counter()
+        updates = self._estimate(u, p, s, k1, t_start, n_contact)
+        est_time = time.perf_counter() - t0
+        return self._report(plan, t_start, s1, pressure_fit, slip_fit, est_time, updates,
+                            gamma_before=gamma_before, p1_before=p1_before)
+
+    def initialise(self, plan: Plan, measurement: Measurement) -> LearnReport:
+        """First models from the feed-forward engagement (same as :meth:`learn`)."""
+        return self.learn(plan, measurement)
+
+    # -------------------------------------------------------------------------------
+    def _estimate(self, u, p, s, k1, t_start, n_contact) -> dict[str, str]:
+        ts = self.sample_time_s
+        n = u.size
+        k_contact = None if not math.isfinite(t_start) else int(round(t_start / ts))
+        if k1 is None:
+            if k_contact is None:
+                return {"all": "refused: no contact detected in the feed-forward engagement"}
+            switch = k_contact + n_contact
+        else:
+            switch = k1
+            if k_contact is not None and k_contact >= k1:
+                # the piston touched after the planned switch: the slip phase starts later
+                switch = k_contact + 2
+        n_past = max(self.config.nf, self.config.nb + self.config.nk - 1)
+        if not n_past <= switch < n - 5:
+            return {"all": f"refused: switch index {switch} outside the record"}
+        seg = split_engagement(u, p, s, switch_index=switch, nb=self.config.nb,
+                               nf=self.config.nf, nk=self.config.nk)
+        out = {}
+        for name in ("filling_pressure", "slip_pressure", "slip"):
+            sg = getattr(seg, name)
+            est = self.estimators[name]
+            try:
+                est.update(sg.u, sg.y, **sg.update_kwargs())
+                rep = est.last_report
+                out[name] = (f"{'accepted' if rep.accepted else 'kept'}: fit "
+                             f"{rep.fit_before_pct:.1f} -> {rep.fit_after_pct:.1f} % "
+                             f"({rep.reason})")
+            except ValueError as exc:
+                log.warning("%s model not updated: %s", name, exc)
+                out[name] = f"refused: {exc}"
+        return out
+
+    def _report(self, plan, t_start, s1, pfit, sfit, est_time, updates, *,
+                gamma_before=None, p1_before=None) -> LearnReport:
+        return LearnReport(
+            t_start_s=t_start, t_start_pred_s=plan.t_start_pred_s, s1=s1, k1=plan.k1,
+            gamma_before=self.gamma if gamma_before is None else gamma_before, gamma=self.gamma,
+            p1_before_bar=self.p1_bar if p1_before is None else p1_before, p1_bar=self.p1_bar,
+            pressure_fit_pct=pfit, slip_fit_pct=sfit, estimation_time_s=est_time,
+            model_updates=updates)
+
+    # -------------------------------------------------------------------------------
+    def __getstate__(self) -> dict:
+        state = self.__dict__.copy()
+        # the optimizer's compiled problems and HiGHS models are caches: rebuilt on load
+        state["optimizer"] = None
+        return state
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        self.optimizer = LowLevelOptimizer(self.config.low_level)
+
+    def copy(self) -> LearningController:
+        """A deep copy (the optimizer caches are rebuilt)."""
+        return copy.deepcopy(self)
