@@ -11,9 +11,9 @@ phase (the contact sample, ``K1`` in the optimiser):
 * slip-phase pressure: ``u[switch:end]``, ``pressure[switch:end]``, with the measured
   pressures ``pressure[switch-nf:switch]`` and inputs ``u[switch-(nb+nk-1):switch]`` before
   the switch as past values;
-* slip: ``u[switch:end]``, ``slip[switch:end]``, with the past slips held at the slip at the
-  switch (``y_past = slip[switch]``, the optimiser's convention) and the actual inputs before
-  the switch as ``u_past``.
+* slip: ``u[switch:end]``, ``slip[switch:end]``, with the measured slips before the switch
+  as past values (``slip_past="measured"``; ``"held"`` holds the slip at the switch) and the
+  actual inputs before the switch as ``u_past``.
 
 Every :class:`Segment` goes straight into the estimator::
 
@@ -208,6 +208,7 @@ def split_engagement(
     nf: int = 3,
     nk: int = 1,
     lockup_margin: int = 5,
+    slip_past: str = "measured",
 ) -> EngagementSegments:
     """Cut one engagement into the filling-pressure, slip-pressure and slip segments.
 
@@ -230,6 +231,10 @@ def split_engagement(
         Structure of the models (sets how many past values are passed).
     lockup_margin : int, default 5
         Samples kept after lock-up.
+    slip_past : {"measured", "held"}, default "measured"
+        Past values of the slip segment: the measured slips just before the switch (the
+        slip is already falling there; the optimiser assumes the line from 1 at contact to
+        s1* at K1), or the slip at the switch held constant.
 
     Returns
     -------
@@ -248,6 +253,8 @@ def split_engagement(
     if p_arr.size != n or s_arr.size != n:
         raise ValueError(f"u, pressure and slip must have the same length, got {n}, "
                          f"{p_arr.size} and {s_arr.size}")
+    if slip_past not in ("measured", "held"):
+        raise ValueError(f"slip_past must be 'measured' or 'held', got {slip_past!r}")
     for name, val, low in (("nb", nb, 1), ("nf", nf, 0), ("nk", nk, 0),
                            ("lockup_margin", lockup_margin, 0)):
         if _index(val, name) < low:
@@ -275,6 +282,11 @@ def split_engagement(
                       0, k1)
     slip_pressure = Segment("slip_pressure", u_arr[k1:k_end].copy(), p_arr[k1:k_end].copy(),
                             p_arr[k1 - nf:k1].copy(), u_before, k1, k_end)
+    if slip_past == "measured":
+        _check_finite(s_arr, "slip", k1 - nf, k1)
+        s_past: float | np.ndarray = s_arr[k1 - nf:k1].copy()
+    else:
+        s_past = float(s_arr[k1])
     slip_seg = Segment("slip", u_arr[k1:k_end].copy(), s_arr[k1:k_end].copy(),
-                       float(s_arr[k1]), u_before.copy(), k1, k_end)
+                       s_past, u_before.copy(), k1, k_end)
     return EngagementSegments(filling, slip_pressure, slip_seg, k1, k_end)

@@ -208,10 +208,15 @@ class LearningController:
         self.gamma = float(cfg.gamma0)
         self.p1_bar = float(cfg.p1_0_bar)
         ts = cfg.low_level.sample_time_s
+        # offsets: with a pressure command the inner loop makes p follow the command at DC
+        # (no offset); with a current command the pressure models estimate the dead-zone
+        # current. The slip model always estimates its kiss-point command.
+        p_offset = "fixed" if cfg.command_kind == "pressure" else "input"
+        offsets = {"filling_pressure": p_offset, "slip_pressure": p_offset, "slip": "input"}
         self.estimators = {
             name: BatchRecursiveOE(cfg.nb, cfg.nf, cfg.nk, sample_time_s=ts,
                                    forgetting=cfg.forgetting, passes=cfg.passes,
-                                   offset="input")
+                                   offset=offsets[name])
             for name in ("filling_pressure", "slip_pressure", "slip")}
         self.last_feasible: LowLevelResult | None = None
 

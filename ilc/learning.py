@@ -83,7 +83,7 @@ class LearningLaws:
     sigma_s: float = 0.05
     tau_bar: float = -0.5
     varsigma: float = 0.04
-    dead_band: float = 0.12
+    dead_band: float = 0.2
     s1_target: float = 0.9
     inverse_gamma_bounds: tuple[float, float] = (0.05, 20.0)
     p1_bounds_bar: tuple[float, float] = (0.5, 19.0)
@@ -203,7 +203,7 @@ def detect_contact(t_s: np.ndarray, speed_in_rad_s: np.ndarray, speed_out_rad_s:
     k_hi = min(k_thr + int(round(0.03 / dt)), s.size)
     tt = t[k_lo:k_hi]
     yy = s[k_lo:k_hi]
-    best, best_t0 = math.inf, math.nan
+    best, best_t0 = math.inf, float(t[k_thr])  # fallback: the threshold crossing
     base = np.column_stack([np.ones_like(tt), tt - tt[0]])
     for t0 in tt[:-5]:
         knee = np.maximum(tt - t0, 0.0) ** 2

@@ -14,16 +14,22 @@ block      rows                meaning
 ``P1``     k = 0..K1-1         filling pressure model, I/O (difference-equation) form
 ``P2``     k = K1..K-1         slip-phase pressure model; its past p and u are the same
                                variables as phase 1 (the state carried across the switch)
-``S``      k = K1..K-1         slip model; past slips before K1 held at ``s_init``
+``S``      k = K1..K-1         slip model; past slips before K1 on the line from 1 at
+                               contact (K1-N) to ``s_init`` at K1 (:func:`pre_switch_slip`)
 ``Z``      k = 0..K1-N-1       piston: z(k+1) - a z(k) - (1 - a) gamma v(k) = 0
 ``ZD``     1 row               (1d) 2 pi f_z (gamma v(K1-N) - z(K1-N)) <= epsilon
 ``DU``     k = 1..K-1          u(k) - u(k-1) - d+(k) + d-(k) = 0
 ``SD``     k = K1+1..K-1       (1i) |s(k) - s(k-1)| <= sdot_max Ts
-``SDD``    k = K1+2..K-1       (1i) |s(k) - 2 s(k-1) + s(k-2)| <= sddot_max Ts^2
+``SDD``    k = K1+1..K-1       (1i) |s(k) - 2 s(k-1) + s(k-2)| <= sddot_max Ts^2, the
+                               slip before K1 on the line from 1 at contact to s_init at K1
+                               (with ``slip_limits_from_switch=False`` from K1+2, LP slips
+                               only)
 =========  ==================  ======================================================
 
 where v is the predicted pressure p (``LowLevelConfig.piston_input = "pressure"``, the
-default) or the command u (``"command"``). The column bounds carry (1e) z(K1-N) = z_final,
+default) or the command u (``"command"``). With ``LowLevelConfig.cap_pressure_before_switch`` (default) the pressures from the contact
+sample K1-N up to K1 are also bounded by p1 (a time-varying (1l)). The column bounds carry
+(1e) z(K1-N) = z_final,
 (1f) p(K1) = p1, (1j) 0 <= s <= 1, (1k) the command bounds and (1l) the pressure and
 position bounds. The cost is (1a): 1 on every slip, beta on every d+ and d-.
 
@@ -122,6 +128,22 @@ class LPData:
         return np.concatenate(parts)
 
 
+def pre_switch_slip(s_init: float, n_contact: int, samples_before: int = 1) -> float:
+    """Slip assumed ``samples_before`` samples before the switch K1.
+
+    The slip is not optimized before K1; from contact (K1 - N, slip 1) to the switch (slip
+    ``s_init``, the s1* of the learning law) it is taken as a straight line, so the slip
+    rate entering the slip phase is ``(1 - s_init) / (N Ts)``. These are the slip model's
+    past outputs (the estimator sees the measured slips before the switch, the same
+    convention) and the slip before K1 in the acceleration row of (1i) at K1 + 1,
+    ``|s(K1+1) - 2 s(K1) + s(K1-1)| <= sddot_max Ts^2``, which limits the jerk across the
+    switch. (A row on s(K1) itself would pin the model's own prediction at the switch, which
+    the command can no longer change, and make the LP infeasible for small model errors.)
+    """
+    j = min(max(int(samples_before), 0), max(int(n_contact), 1))
+    return s_init + (1.0 - s_init) * j / max(int(n_contact), 1)
+
+
 def _past(values: np.ndarray, m: int) -> float:
     """Value at time ``m < 0`` of a chronological past array (padded with its first value)."""
     n = values.size
@@ -154,6 +176,10 @@ class LPStructure:
     blocks: dict[str, tuple[int, int]]
     p1_col: int
     theta_size: int
+    slip_limits_from_switch: bool = False
+    """The acceleration row of (1i) at K1 + 1 uses :func:`pre_switch_slip`."""
+    p_cap_cols: tuple[int, int] = (0, 0)
+    """Columns ``[lo, hi)`` of the pressures capped at p1 before the switch (empty: none)."""
     _integrality: np.ndarray | None = field(default=None, repr=False)
 
     @property
@@ -200,7 +226,9 @@ class LPStructure:
         cz = cs + k2
         cdp = cz + m_c + 1
         cdm = cdp + n_k - 1
-        n_col = cdm + n_k - 1
+        csw = cdm + n_k - 1  # slack of the jerk limit across the switch (one column)
+        soft_switch = bool(cfg.slip_limits_from_switch)
+        n_col = csw + (1 if soft_switch else 0)
 
         rows: list[np.ndarray] = []
         cols: list[np.ndarray] = []
@@ -260,19 +288,36 @@ class LPStructure:
         blocks["DU"] = (row0, row0 + ks.size)
         row0 += ks.size
 
-        ks = np.arange(k1 + 1, n_k)
-        r = row0 + ks - (k1 + 1)
+        # (1i): from K1 + 1 (K1 + 2) on only LP slips appear; with slip_limits_from_switch
+        # the acceleration row at K1 + 1 uses the constant slip before K1 (see instance())
+        first = k1 + 1
+        ks = np.arange(first, n_k)
+        r = row0 + ks - first
         add(r, cs + ks - k1, 0, 1.0)
-        add(r, cs + ks - 1 - k1, 0, -1.0)
+        sel = ks - 1 >= k1
+        add(r[sel], cs + ks[sel] - 1 - k1, 0, -1.0)
         blocks["SD"] = (row0, row0 + ks.size)
         row0 += ks.size
 
-        ks = np.arange(k1 + 2, n_k)
-        r = row0 + ks - (k1 + 2)
+        first = k1 + 1 if cfg.slip_limits_from_switch else k1 + 2
+        ks = np.arange(first, n_k)
+        r = row0 + ks - first
         add(r, cs + ks - k1, 0, 1.0)
-        add(r, cs + ks - 1 - k1, 0, -2.0)
-        add(r, cs + ks - 2 - k1, 0, 1.0)
+        sel = ks - 1 >= k1
+        add(r[sel], cs + ks[sel] - 1 - k1, 0, -2.0)
+        sel = ks - 2 >= k1
+        add(r[sel], cs + ks[sel] - 2 - k1, 0, 1.0)
         blocks["SDD"] = (row0, row0 + ks.size)
+        if soft_switch:
+            # the first acceleration row (K1+1, across the switch) is elastic:
+            #   s(K1+1) - 2 s(K1) + c1 - sigma <= a   (this row)   and
+            #   s(K1+1) - 2 s(K1) + c1 + sigma >= -a  (row "SW"), sigma >= 0 priced in (1a)
+            add([row0], csw, 0, -1.0)
+            add([row0 + ks.size], cs + 1, 0, 1.0)
+            add([row0 + ks.size], cs, 0, -2.0)
+            add([row0 + ks.size], csw, 0, 1.0)
+            blocks["SW"] = (row0 + ks.size, row0 + ks.size + 1)
+            row0 += 1
         row0 += ks.size
         n_row = row0
 
@@ -291,7 +336,9 @@ class LPStructure:
 
         cost = np.zeros(n_col)
         cost[cs : cs + k2] = 1.0
-        cost[cdp:n_col] = cfg.beta
+        cost[cdp:csw] = cfg.beta
+        if soft_switch:
+            cost[csw] = cfg.switch_jerk_weight
 
         col_lower = np.full(n_col, -INF)
         col_upper = np.full(n_col, INF)
@@ -305,7 +352,7 @@ class LPStructure:
         col_lower[cz + 1 : cz + m_c] = 0.0
         col_upper[cz + 1 : cz + m_c] = cfg.z_final
         col_lower[cz + m_c] = col_upper[cz + m_c] = cfg.z_final
-        col_lower[cdp:n_col] = 0.0
+        col_lower[cdp:n_col] = 0.0  # d+, d- and the switch slack are >= 0
 
         row_lower = np.zeros(n_row)
         row_upper = np.zeros(n_row)
@@ -318,6 +365,11 @@ class LPStructure:
         lo, hi = blocks["SDD"]
         row_lower[lo:hi] = -cfg.sddot_max_per_s2 * cfg.sample_time_s**2
         row_upper[lo:hi] = cfg.sddot_max_per_s2 * cfg.sample_time_s**2
+        if soft_switch:
+            row_lower[lo] = -INF
+            lo, hi = blocks["SW"]
+            row_lower[lo:hi] = -cfg.sddot_max_per_s2 * cfg.sample_time_s**2
+            row_upper[lo:hi] = INF
 
         return cls(
             k1=k1,
@@ -335,9 +387,11 @@ class LPStructure:
             col_upper=col_upper,
             row_lower_const=row_lower,
             row_upper_const=row_upper,
-            offsets={"u": cu, "p": cp, "s": cs, "z": cz, "dp": cdp, "dm": cdm},
+            offsets={"u": cu, "p": cp, "s": cs, "z": cz, "dp": cdp, "dm": cdm, "sw": csw},
             blocks=blocks,
             p1_col=cp + k1,
+            slip_limits_from_switch=bool(cfg.slip_limits_from_switch),
+            p_cap_cols=(cp + m_c, cp + k1) if cfg.cap_pressure_before_switch else (0, 0),
             theta_size=theta_size,
         )
 
@@ -357,7 +411,7 @@ class LPStructure:
                 lag = ks - 1 - i
                 for idx in np.flatnonzero(lag < out_first):
                     if kind == "s":
-                        past = data.s_init
+                        past = pre_switch_slip(data.s_init, self.n_contact, k1 - int(lag[idx]))
                     else:
                         past = _past(data.p_past, int(lag[idx]))
                     rhs[idx] -= fi * past
@@ -380,9 +434,19 @@ class LPStructure:
             lo, hi = self.blocks[name]
             row_lower[lo:hi] = rhs
             row_upper[lo:hi] = rhs
+        if self.slip_limits_from_switch:
+            # slips before K1: the straight line from 1 at contact (K1 - N) to s_init at K1
+            c1 = pre_switch_slip(data.s_init, self.n_contact)
+            lo, _ = self.blocks["SDD"]
+            row_upper[lo] -= c1
+            lo, _ = self.blocks["SW"]
+            row_lower[lo] -= c1
         col_lower = self.col_lower.copy()
         col_upper = self.col_upper.copy()
         col_lower[self.p1_col] = col_upper[self.p1_col] = data.p1_bar
+        lo, hi = self.p_cap_cols
+        if hi > lo:  # from contact to the switch the pressure builds up to p1, not beyond
+            col_upper[lo:hi] = np.minimum(col_upper[lo:hi], data.p1_bar)
         return LPInstance(self, values, row_lower, row_upper, col_lower, col_upper)
 
 
@@ -434,12 +498,21 @@ class LPInstance:
         if status.name == "kError":
             raise RuntimeError("HiGHS refused the LP (passModel returned kError)")
 
-    def standard_x(self, u, p, s, z) -> np.ndarray:
-        """Pack trajectories into this LP's column vector (d+ and d- from the increments)."""
+    def standard_x(self, u, p, s, z, sigma: float | None = None) -> np.ndarray:
+        """Pack trajectories into this LP's column vector (d+ and d- from the increments;
+        the switch slack, if the LP has one, from ``sigma`` or else the smallest feasible)."""
         du = np.diff(np.asarray(u, dtype=float))
-        return np.concatenate(
-            [u, p, s, z, np.maximum(du, 0.0), np.maximum(-du, 0.0)]
-        ).astype(float)
+        parts = [u, p, s, z, np.maximum(du, 0.0), np.maximum(-du, 0.0)]
+        st = self.structure
+        if st.slip_limits_from_switch:
+            if sigma is None:
+                lo, _ = st.blocks["SDD"]
+                lo2, _ = st.blocks["SW"]
+                s = np.asarray(s, dtype=float)
+                x = s[1] - 2.0 * s[0]
+                sigma = max(x - self.row_upper[lo], self.row_lower[lo2] - x, 0.0)
+            parts.append(np.array([float(sigma)]))
+        return np.concatenate(parts).astype(float)
 
 
 @dataclass
@@ -549,13 +622,17 @@ def solve_highs_cold(inst: LPInstance, time_limit_s: float = 10.0, highs=None) -
     """
     t0 = time.perf_counter()
     h = highs if highs is not None else new_highs()
-    _highs_options(h, time_limit_s, presolve=True)
-    inst.pass_to(h)
-    try:
-        h.run()
-    except Exception as exc:  # noqa: BLE001 - report any solver failure as a status
-        return LPOutcome(SOLVER_ERROR, time_s=time.perf_counter() - t0, message=str(exc))
-    return _highs_outcome(h, inst, t0)
+    for presolve in (True, False):  # presolve off if postsolve fails (see WarmHighsPool)
+        _highs_options(h, time_limit_s, presolve=presolve)
+        inst.pass_to(h)
+        try:
+            h.run()
+        except Exception as exc:  # noqa: BLE001 - report any solver failure as a status
+            return LPOutcome(SOLVER_ERROR, time_s=time.perf_counter() - t0, message=str(exc))
+        out = _highs_outcome(h, inst, t0)
+        if out.status != SOLVER_ERROR:
+            break
+    return out
 
 
 @dataclass
@@ -599,7 +676,8 @@ class WarmHighsPool:
             self.slots[key] = slot
         h = slot.highs
         inst.pass_to(h)
-        if slot.basis is not None:
+        warm = slot.basis is not None
+        if warm:
             h.setBasis(slot.basis)
         try:
             h.run()
@@ -607,6 +685,22 @@ class WarmHighsPool:
             slot.basis = None
             return LPOutcome(SOLVER_ERROR, time_s=time.perf_counter() - t0, message=str(exc))
         out = _highs_outcome(h, inst, t0)
+        if out.status == SOLVER_ERROR:
+            # HiGHS can fail on these ill-conditioned LPs (near-integrating slip models): a
+            # restart from an old basis, or presolve followed by a postsolve that leaves
+            # the original LP infeasible, end with the model status kNotset. Solve the LP
+            # again from scratch on a fresh instance with presolve off.
+            slot.highs = new_highs()
+            _highs_options(slot.highs, self.time_limit_s, presolve=False)
+            h = slot.highs
+            inst.pass_to(h)
+            try:
+                h.run()
+            except Exception as exc:  # noqa: BLE001
+                slot.basis = None
+                return LPOutcome(SOLVER_ERROR, time_s=time.perf_counter() - t0,
+                                 message=str(exc))
+            out = _highs_outcome(h, inst, t0)
         basis = h.getBasis()
         slot.basis = basis if (basis.valid and out.status in (OPTIMAL, INFEASIBLE)) else None
         slot.n_solves += 1

@@ -128,6 +128,22 @@ class LowLevelConfig:
         ``"pressure"`` 1/gamma is a holding pressure in bar near the kiss point, the same
         whether the command is a current or a pressure target; with ``"command"`` it is in
         command units, as a literal reading of the paper.
+    slip_limits_from_switch : bool
+        Limit the slip acceleration (the output jerk) across the switch: the row of (1i)
+        at K1+1 takes the slip at K1-1 on the straight line from 1 at contact (K1-N) to
+        s_init at K1. The model's slip at K1 is set by the past alone, so this row is
+        elastic: its violation costs ``switch_jerk_weight`` per unit in (1a) and the LP stays
+        feasible. With False, the acceleration rows start at K1+2, where only LP slips
+        appear.
+    switch_jerk_weight : float
+        Price of a violation of the slip-acceleration limit across the switch, per unit of
+        slip per sample^2 (1e4: violating by the whole limit 0.0012 costs as much as 12
+        samples of unit slip).
+    cap_pressure_before_switch : bool
+        Bound the predicted pressure by p1 from the contact sample K1-N up to the switch K1
+        (a time-varying output bound (1l)): after contact the pressure builds up to the
+        transition pressure rather than overshooting it, so the torque in the N samples
+        before K1 is governed by p1, the quantity the learning law (3) adjusts.
     beta : float
         Weight of sum |du| in (1a), per command unit.
     sdot_max_per_s : float
@@ -173,6 +189,9 @@ class LowLevelConfig:
     z_final: float = 1.0
     piston_pole_hz: float = 1.0
     piston_input: str = "pressure"
+    cap_pressure_before_switch: bool = True
+    slip_limits_from_switch: bool = True
+    switch_jerk_weight: float = 1.0e4
     beta: float = 0.05
     sdot_max_per_s: float = 1.5
     sddot_max_per_s2: float = 12.0
@@ -196,7 +215,7 @@ class LowLevelConfig:
                 continue  # no check of solver answers (benchmarks of naive use only)
             if isinstance(v, float | int) and not isinstance(v, bool) and not math.isfinite(v):
                 raise ValueError(f"LowLevelConfig.{f.name} must be finite, got {v!r}")
-        positive = ("sample_time_s", "z_final", "piston_pole_hz", "sdot_max_per_s",
+        positive = ("sample_time_s", "z_final", "switch_jerk_weight", "piston_pole_hz", "sdot_max_per_s",
                     "sddot_max_per_s2", "time_limit_per_lp_s", "feas_tol", "osqp_eps")
         for name in positive:
             if not getattr(self, name) > 0:
@@ -494,22 +513,33 @@ class CvxpyLP:
             p[nk1:] >= cfg.p_lb_bar,
             p[nk1:] <= cfg.p_ub_bar,
             p[k1] == p1,
+            *([p[m_c:k1] <= p1] if cfg.cap_pressure_before_switch else []),
             s >= 0,
             s <= 1,
             z[0] == 0,
             z[m_c] == cfg.z_final,
             z[1:] == a * z[:-1] + gz * drive[:m_c],
             gd * drive[m_c] - w * z[m_c] <= cfg.epsilon_per_s,
-            cp.diff(s) <= cfg.sdot_max_per_s * ts,
-            cp.diff(s) >= -cfg.sdot_max_per_s * ts,
-            s[2:] - 2 * s[1:-1] + s[:-2] <= cfg.sddot_max_per_s2 * ts**2,
-            s[2:] - 2 * s[1:-1] + s[:-2] >= -cfg.sddot_max_per_s2 * ts**2,
+            cp.abs(cp.diff(s)) <= cfg.sdot_max_per_s * ts,
+            cp.abs(s[2:] - 2 * s[1:-1] + s[:-2]) <= cfg.sddot_max_per_s2 * ts**2,
         ]
         if m_c > 1:
             cons += [z[1:m_c] >= 0, z[1:m_c] <= cfg.z_final]
+        if cfg.slip_limits_from_switch:
+            # pre-switch slips c1 = s(K1-1), c2 = s(K1-2): affine in the parameter s_init
+            # pre-switch slip s(K1-1) (ilc.lp_direct.pre_switch_slip), affine in s_init;
+            # the limit across the switch is elastic (slack priced by switch_jerk_weight)
+            step = 1.0 / cfg.n_contact
+            c1 = param("s_init") * (1.0 - step) + step
+            self.sigma = cp.Variable(nonneg=True, name="sigma_switch")
+            cons += [cp.abs(s[1] - 2 * s[0] + c1) <= cfg.sddot_max_per_s2 * ts**2 + self.sigma]
+        else:
+            self.sigma = None
         cost = cp.sum(s)
         if cfg.beta > 0:
             cost = cost + cfg.beta * cp.norm1(cp.diff(u))
+        if self.sigma is not None:
+            cost = cost + cfg.switch_jerk_weight * self.sigma
         self.problem = cp.Problem(cp.Minimize(cost), cons)
         if not self.constant and not self.problem.is_dcp(dpp=True):  # pragma: no cover
             raise RuntimeError("low-level LP is not DPP")
@@ -526,6 +556,7 @@ class CvxpyLP:
         vals["gz"] = (1.0 - self.a) * data.gamma
         vals["gd"] = self.w * data.gamma
         vals["p1"] = data.p1_bar
+        vals["s_init"] = data.s_init
         return vals
 
     def set_parameters(self, data: LPData, structure: LPStructure) -> None:
@@ -533,7 +564,8 @@ class CvxpyLP:
         if self.constant:
             return
         for name, v in self._values(data, structure).items():
-            self.params[name].value = v
+            if name in self.params:
+                self.params[name].value = v
 
     def solve(self, inst: LPInstance, solver: str, cfg: LowLevelConfig) -> LPOutcome:
         """Solve with the current parameter values; check the answer on ``inst``."""
@@ -577,7 +609,8 @@ class CvxpyLP:
         if st not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE) or self.u.value is None:
             return LPOutcome(SOLVER_ERROR, time_s=elapsed,
                              message=f"{solver} status {st} at K1={self.k1}")
-        x = inst.standard_x(self.u.value, self.p.value, self.s.value, self.z.value)
+        sig = None if self.sigma is None else float(self.sigma.value)
+        x = inst.standard_x(self.u.value, self.p.value, self.s.value, self.z.value, sig)
         viol = inst.max_violation(x)
         if not viol <= cfg.feas_tol:
             return LPOutcome(

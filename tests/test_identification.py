@@ -554,7 +554,10 @@ def test_split_engagement_gives_segments_ready_for_the_estimator():
     assert fp.y_past is None and fp.u_past is None
     np.testing.assert_array_equal(sp.y_past, p[k1 - 3:k1])
     np.testing.assert_array_equal(sp.u_past, u[k1 - 3:k1])
-    assert sl.y_past == slip[k1] and np.array_equal(sl.u_past, u[k1 - 3:k1])
+    np.testing.assert_array_equal(sl.y_past, slip[k1 - 3:k1])  # measured slips before
+    assert np.array_equal(sl.u_past, u[k1 - 3:k1])
+    held = split_engagement(u, p, slip, switch_index=k1, slip_past="held").slip
+    assert held.y_past == slip[k1]
     np.testing.assert_array_equal(sl.y, slip[k1:lock + 5])
     # the past values make the slip-phase segment an exact continuation: noise-free data
     # from the plant are recovered from that segment alone

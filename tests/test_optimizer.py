@@ -69,11 +69,16 @@ def check_prediction(res, models, gamma, p1, cfg: LowLevelConfig, s_init=0.9, to
     simulate(slip_p, u, k1, n_k, p, lambda m: p[m], lambda m: fill.u_offset)
     np.testing.assert_allclose(res.pressure_bar, p, atol=1e-5)
     s = np.full(n_k, np.nan)
-    simulate(slip_m, u, k1, n_k, s, lambda m: s_init, lambda m: fill.u_offset)
+    # past slips: the line from 1 at contact (K1 - N) to s_init at K1
+    n_c = cfg.n_contact
+    simulate(slip_m, u, k1, n_k, s, lambda m: s_init + (1 - s_init) * min(k1 - m, n_c) / n_c,
+             lambda m: fill.u_offset)
     np.testing.assert_allclose(res.slip[k1:], s[k1:], atol=1e-6)
     assert np.all(np.isnan(res.slip[:k1]))
-    # (1f)
+    # (1f), and the pressure builds up to p1 between contact and the switch
     assert res.pressure_bar[k1] == pytest.approx(p1, abs=1e-6)
+    if cfg.cap_pressure_before_switch:
+        assert np.all(res.pressure_bar[m_c:k1] <= p1 + tol)
     # (1l) pressure bounds for k >= nk
     assert np.all(p[fill.nk :] >= cfg.p_lb_bar - tol) and np.all(p <= cfg.p_ub_bar + tol)
     # (1j) and (1i)
@@ -81,6 +86,14 @@ def check_prediction(res, models, gamma, p1, cfg: LowLevelConfig, s_init=0.9, to
     assert np.all(sl >= -tol) and np.all(sl <= 1 + tol)
     assert np.max(np.abs(np.diff(sl))) <= cfg.sdot_max_per_s * ts + tol
     assert np.max(np.abs(np.diff(sl, 2))) <= cfg.sddot_max_per_s2 * ts**2 + tol
+    slack = 0.0
+    if cfg.slip_limits_from_switch:
+        # across the switch (slip before K1 on the line from 1 at contact to s_init) the
+        # limit is elastic: its violation is priced in (1a) and stays small
+        before = s_init + (1 - s_init) / cfg.n_contact
+        limit = cfg.sddot_max_per_s2 * ts**2
+        slack = max(abs(sl[1] - 2 * sl[0] + before) - limit, 0.0)
+        assert slack <= limit
     # piston: z(k+1) = a z(k) + (1 - a) gamma v(k), z(0) = 0, (1d), (1e), (1l) for z, driven
     # by the predicted pressure (default) or the command
     v = p if cfg.piston_input == "pressure" else u
@@ -96,7 +109,7 @@ def check_prediction(res, models, gamma, p1, cfg: LowLevelConfig, s_init=0.9, to
     assert zdot <= cfg.epsilon_per_s + 1e-5
     assert res.t_start_pred_s == pytest.approx(m_c * ts)
     # (1a) the reported objective is the cost of the returned trajectories
-    cost = np.sum(sl) + cfg.beta * np.sum(np.abs(np.diff(u)))
+    cost = np.sum(sl) + cfg.beta * np.sum(np.abs(np.diff(u))) + cfg.switch_jerk_weight * slack
     assert res.objective == pytest.approx(cost, rel=1e-6, abs=1e-8)
 
 
@@ -115,7 +128,8 @@ def toy_case():
     press = Model(b=np.array([1.0]), f=np.array([]))
     slip = Model(b=np.array([-0.5]), f=np.array([]), y_offset=0.5)
     cfg = LowLevelConfig(k2_star=30, n_contact=3, k1_min=4, k1_max=40, beta=0.0,
-                         piston_input="command",
+                         piston_input="command", cap_pressure_before_switch=False,
+                         slip_limits_from_switch=False,
                          sdot_max_per_s=5.0, sddot_max_per_s2=1e4, epsilon_per_s=100.0,
                          u_lb=0.0, u_ub=2.0)
     a = math.exp(-2 * math.pi * cfg.sample_time_s)
@@ -364,7 +378,9 @@ def test_predictions_match_output_error_model_simulation(ref_models, ref_result)
     p2 = slip_p.simulate(u[k1:], y_past=p[k1 - slip_p.f.size : k1], u_past=u[k1 - n_u : k1])
     np.testing.assert_allclose(p[k1:], p2, atol=1e-6)
     n_u = slip.b.size + slip.nk - 1
-    s2 = slip.simulate(u[k1:], y_past=0.9, u_past=u[k1 - n_u : k1])
+    n_c = LowLevelConfig().n_contact
+    s_line = 0.9 + 0.1 * np.arange(slip.f.size, 0, -1) / n_c  # from 1 at contact to 0.9 at K1
+    s2 = slip.simulate(u[k1:], y_past=s_line, u_past=u[k1 - n_u : k1])
     np.testing.assert_allclose(res.slip[k1:], s2, atol=1e-6)
 
 
