@@ -20,7 +20,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from identification import BatchRecursiveOE, block_average, nrmse_fit
+from identification import BatchRecursiveOE, OutputErrorModel, block_average, nrmse_fit
 from identification.segments import lockup_index, split_engagement
 from ilc.learning import LearningLaws, detect_contact, slip_at, update_inverse_gamma, update_p1
 from ilc.optimizer import LowLevelConfig, LowLevelOptimizer, LowLevelResult, ModelSet
@@ -33,29 +33,43 @@ COMMAND_KINDS = ("current", "pressure")
 
 @dataclass(frozen=True)
 class FeedforwardProfile:
-    """The plain fill pulse and ramp of the first (identification) engagement.
+    """The plain command of the first (identification) engagement.
 
-    Levels in command units (A or bar), durations in s.
+    A sequence of segments ``(start_level, end_level, duration_s)``, each a linear ramp
+    (a step when both levels are equal), in command units (A or bar). The default is what a
+    calibration engineer would start from: a fill pulse, a hold near the kiss point, two
+    pressure steps (constant levels make the slip's integrating behaviour and its kiss
+    point identifiable), a ramp, and full command to clamp the clutch.
     """
 
-    fill_level: float = 1.2
-    fill_s: float = 0.04
-    hold_level: float = 0.33
-    hold_s: float = 0.1
-    ramp_to: float = 0.75
-    ramp_s: float = 1.1
-    end_level: float = 1.2
-    end_s: float = 0.3
+    segments: tuple[tuple[float, float, float], ...] = (
+        (1.2, 1.2, 0.08), (0.36, 0.36, 0.15), (0.45, 0.45, 0.25), (0.55, 0.55, 0.25),
+        (0.55, 0.75, 0.5), (1.2, 1.2, 0.3))
+
+    def __post_init__(self) -> None:
+        try:
+            segs = tuple(tuple(float(v) for v in s) for s in self.segments)
+        except (TypeError, ValueError):
+            raise ValueError("feedforward segments must be (start, end, duration) numbers"
+                             ) from None
+        if not segs or any(len(s) != 3 or s[2] < 0 or not all(math.isfinite(v) for v in s)
+                           for s in segs):
+            raise ValueError("feedforward segments must be (start, end, duration >= 0)")
+        object.__setattr__(self, "segments", segs)
 
     def command(self, sample_time_s: float) -> np.ndarray:
         """The profile sampled at ``sample_time_s``."""
-        def n(d: float) -> int:
-            return int(round(d / sample_time_s))
+        parts = []
+        for a, b, d in self.segments:
+            n = int(round(d / sample_time_s))
+            parts.append(np.linspace(a, b, n) if a != b else np.full(n, a))
+        return np.concatenate(parts)
 
-        return np.concatenate([
-            np.full(n(self.fill_s), self.fill_level), np.full(n(self.hold_s), self.hold_level),
-            np.linspace(self.hold_level, self.ramp_to, n(self.ramp_s)),
-            np.full(n(self.end_s), self.end_level)])
+
+PRESSURE_FEEDFORWARD = FeedforwardProfile(segments=(
+    (15.0, 15.0, 0.08), (3.6, 3.6, 0.15), (5.0, 5.0, 0.25), (6.5, 6.5, 0.25),
+    (6.5, 10.0, 0.5), (18.0, 18.0, 0.3)))
+"""The default feed-forward engagement of a pressure command (bar)."""
 
 
 @dataclass(frozen=True)
@@ -76,14 +90,24 @@ class ControllerConfig:
     p1_0_bar : float
         Initial transition pressure, bar.
     nb, nf, nk : int
-        Structure of the three output-error models (third order, same small delay).
+        Structure of the three output-error models (third order, same small delay). The slip
+        model is an integrator times a slip-rate model with ``nf - 1`` poles (the slip is
+        the integral of the clutch torque); its estimator identifies the rate.
+    slip_nb : int
+        Numerator length of the slip(-rate) model. One coefficient: more pressure can only
+        make the slip fall faster (a numerator with sign changes fits a batch as well but
+        lets the optimizer exploit a non-physical inverse response).
+    slip_leak : float
+        Pole of the slip model's integrator, just inside the unit circle (the optimizer
+        accepts only strictly stable models; 0.9999 drifts by 1e-4 of the slip per sample).
     forgetting, passes : float, int
         Batch recursive OE settings (per-batch forgetting factor, passes per batch).
     feedforward : FeedforwardProfile
         The first engagement's command.
-    tail_ramp_s, tail_hold_s : float
-        After the LP horizon the command ramps to its upper bound in ``tail_ramp_s`` and
-        holds it for ``tail_hold_s`` to clamp the locked clutch, s.
+    tail_ramp_s, tail_hold_s, tail_margin_s : float
+        ``tail_margin_s`` after the predicted synchronisation (or at the end of the LP
+        horizon) the command ramps to its upper bound in ``tail_ramp_s`` and holds it for
+        ``tail_hold_s`` to clamp the locked clutch, s.
     """
 
     command_kind: str = "current"
@@ -96,15 +120,18 @@ class ControllerConfig:
     nk: int = 1
     forgetting: float = 0.7
     passes: int = 30
+    slip_nb: int = 1
+    slip_leak: float = 0.9999
     feedforward: FeedforwardProfile = field(default_factory=FeedforwardProfile)
-    tail_ramp_s: float = 0.1
+    tail_ramp_s: float = 0.3
     tail_hold_s: float = 0.2
+    tail_margin_s: float = 0.05
 
     def __post_init__(self) -> None:
         if self.command_kind not in COMMAND_KINDS:
             raise ValueError(f"command_kind must be one of {COMMAND_KINDS}, "
                              f"got {self.command_kind!r}")
-        for name in ("gamma0", "p1_0_bar", "tail_ramp_s", "tail_hold_s"):
+        for name in ("gamma0", "p1_0_bar", "tail_ramp_s", "tail_hold_s", "tail_margin_s"):
             v = getattr(self, name)
             if not isinstance(v, int | float) or not math.isfinite(v) or v < 0:
                 raise ValueError(f"{name} must be a finite number >= 0, got {v!r}")
@@ -169,6 +196,22 @@ class LearnReport:
     model_updates: dict[str, str]
 
 
+def integrate_slip_rate(rate: OutputErrorModel, leak: float = 0.9999) -> OutputErrorModel:
+    """The slip model of a slip-rate model: ``s(k) = leak s(k-1) + rate(k)``.
+
+    ``rate`` maps the command to the change of slip per sample (F'(q) ds = B(q)(u - u0));
+    the slip model is ``F'(q)(1 - leak q^-1)(s - 1) = B(q)(u - u0)``: one order higher, the
+    same numerator, delay and input offset (the kiss point). With ``leak = 1`` it is an
+    exact integrator; just below 1 the slip drifts towards 1 (no torque, no slip change) by
+    ``1 - leak`` of the difference per sample.
+    """
+    if not 0.0 < leak <= 1.0:
+        raise ValueError(f"leak must be in (0, 1], got {leak!r}")
+    f = np.convolve(np.concatenate([[1.0], rate.f]), [1.0, -leak])[1:]
+    return OutputErrorModel(rate.b, f, rate.nk, sample_time_s=rate.sample_time_s,
+                            u_offset=rate.u_offset, y_offset=1.0)
+
+
 def model_data(measurement: Measurement, command: np.ndarray, sample_time_s: float
                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Measured signals on the models' time base: command, pressure (bar) and slip.
@@ -213,8 +256,12 @@ class LearningController:
         # current. The slip model always estimates its kiss-point command.
         p_offset = "fixed" if cfg.command_kind == "pressure" else "input"
         offsets = {"filling_pressure": p_offset, "slip_pressure": p_offset, "slip": "input"}
+        # the slip is the integral of the clutch torque: its model is an integrator times a
+        # second-order slip-rate model, and the estimator identifies the slip rate
+        orders = {"filling_pressure": (cfg.nb, cfg.nf), "slip_pressure": (cfg.nb, cfg.nf),
+                  "slip": (cfg.slip_nb, cfg.nf - 1)}
         self.estimators = {
-            name: BatchRecursiveOE(cfg.nb, cfg.nf, cfg.nk, sample_time_s=ts,
+            name: BatchRecursiveOE(*orders[name], cfg.nk, sample_time_s=ts,
                                    forgetting=cfg.forgetting, passes=cfg.passes,
                                    offset=offsets[name])
             for name in ("filling_pressure", "slip_pressure", "slip")}
@@ -230,13 +277,25 @@ class LearningController:
     def models(self) -> ModelSet | None:
         """The three current models, or None before the first estimate."""
         ms = [self.estimators[n].model for n in ("filling_pressure", "slip_pressure", "slip")]
-        return None if any(m is None for m in ms) else ModelSet(*ms)
+        if any(m is None for m in ms):
+            return None
+        return ModelSet(ms[0], ms[1], integrate_slip_rate(ms[2], self.config.slip_leak))
 
-    def with_tail(self, command: np.ndarray) -> np.ndarray:
-        """Append the lock-up tail: ramp to the command's upper bound, then hold it."""
+    def with_tail(self, command: np.ndarray, sync_index: int | None = None) -> np.ndarray:
+        """Append the lock-up tail: ramp to the command's upper bound, then hold it.
+
+        With ``sync_index`` (the sample from which the LP predicts the slip at zero) the LP
+        command is cut ``tail_margin_s`` after it: past synchronisation the slip model no
+        longer applies (the clutch sticks) and a transmission control unit ramps the
+        pressure up to clamp the clutch, rather than holding the kiss point the model's
+        integrator asks for to keep a zero slip.
+        """
         cfg = self.config
         ts = self.sample_time_s
         top = cfg.low_level.u_ub
+        if sync_index is not None:
+            cut = sync_index + int(round(cfg.tail_margin_s / ts))
+            command = command[:max(min(cut, command.size), 1)]
         ramp = np.linspace(command[-1], top, max(int(round(cfg.tail_ramp_s / ts)), 1) + 1)[1:]
         hold = np.full(int(round(cfg.tail_hold_s / ts)), top)
         return np.clip(np.concatenate([command, ramp, hold]), cfg.low_level.u_lb,
@@ -263,12 +322,15 @@ class LearningController:
                                    s_init=self.config.laws.s1_target)
         if res.ok:
             self.last_feasible = res
-            return Plan(result=res, used=res, command=self.with_tail(res.command))
+            return Plan(result=res, used=res,
+                        command=self.with_tail(res.command, res.synchronisation_index))
         if self.last_feasible is not None:
             log.warning("low level: %s (%s); keeping the last feasible command (K1*=%s)",
                         res.status, res.message, self.last_feasible.k1)
             return Plan(result=res, used=self.last_feasible,
-                        command=self.with_tail(self.last_feasible.command), fallback=True)
+                        command=self.with_tail(self.last_feasible.command,
+                                               self.last_feasible.synchronisation_index),
+                        fallback=True)
         log.warning("low level: %s (%s) and no feasible command yet; repeating the "
                     "feed-forward engagement", res.status, res.message)
         ff = self.feedforward_plan()
@@ -346,14 +408,23 @@ class LearningController:
         n_past = max(self.config.nf, self.config.nb + self.config.nk - 1)
         if not n_past <= switch < n - 5:
             return {"all": f"refused: switch index {switch} outside the record"}
+        # the segments end at lock-up: a stuck clutch is outside the slip model
         seg = split_engagement(u, p, s, switch_index=switch, nb=self.config.nb,
-                               nf=self.config.nf, nk=self.config.nk)
+                               nf=self.config.nf, nk=self.config.nk, lockup_margin=0)
         out = {}
         for name in ("filling_pressure", "slip_pressure", "slip"):
             sg = getattr(seg, name)
             est = self.estimators[name]
+            y, kwargs = sg.y, sg.update_kwargs()
+            if name == "slip":  # the estimator sees the slip rate (per sample)
+                past = np.atleast_1d(np.asarray(sg.y_past, dtype=float))
+                y = np.diff(np.concatenate([past[-1:], sg.y]))
+                kwargs["y_past"] = np.diff(past) if past.size > 1 else 0.0
+                n_u = est.nb + est.nk - 1
+                up = np.atleast_1d(np.asarray(kwargs["u_past"], dtype=float))
+                kwargs["u_past"] = up[up.size - n_u:] if n_u > 0 else None
             try:
-                est.update(sg.u, sg.y, **sg.update_kwargs())
+                est.update(sg.u, y, **kwargs)
                 rep = est.last_report
                 out[name] = (f"{'accepted' if rep.accepted else 'kept'}: fit "
                              f"{rep.fit_before_pct:.1f} -> {rep.fit_after_pct:.1f} % "

@@ -4,7 +4,8 @@
   band for small errors (no needless corrections once close), linear in between, and
   saturation at +-1 (bounded corrections).
 * :func:`update_inverse_gamma` is eq. (2):
-  ``1/gamma <- 1/gamma + rho C((t*_start - t_start)/sigma)``.
+  ``1/gamma <- 1/gamma + rho C((t*_start - t_start)/sigma)`` (with an optional margin on
+  t*_start, :attr:`LearningLaws.contact_margin_s`).
 * :func:`update_p1` is eq. (3): ``p1 <- p1 + tau C((s1* - s1)/varsigma)``.
 * :func:`detect_contact` finds the contact time from the measured shaft speeds only;
   :func:`slip_at` reads the measured slip s1 at the planned transition K1*.
@@ -73,6 +74,12 @@ class LearningLaws:
         is what lets the campaign settle (core paper section V-A).
     s1_target : float
         Desired slip at K1*, s1* (0.9 in the paper).
+    contact_margin_s : float
+        How long after the predicted contact t*_start the piston should actually touch, s:
+        eq. (2) drives ``t_start`` to ``t*_start + contact_margin_s``. The plan drops the
+        fill pressure at t*_start (1d); a piston that touches exactly then still carries
+        the fill pressure into the plates, one that arrives a little later creeps in at
+        the holding pressure. 0 gives the paper's law.
     inverse_gamma_bounds : tuple of float
         Safety bounds on 1/gamma, command units.
     p1_bounds_bar : tuple of float
@@ -85,11 +92,13 @@ class LearningLaws:
     varsigma: float = 0.04
     dead_band: float = 0.2
     s1_target: float = 0.9
+    contact_margin_s: float = 0.01
     inverse_gamma_bounds: tuple[float, float] = (0.05, 20.0)
     p1_bounds_bar: tuple[float, float] = (0.5, 19.0)
 
     def __post_init__(self) -> None:
-        for name in ("rho", "sigma_s", "tau_bar", "varsigma", "dead_band", "s1_target"):
+        for name in ("rho", "sigma_s", "tau_bar", "varsigma", "dead_band", "s1_target",
+                 "contact_margin_s"):
             v = getattr(self, name)
             if not isinstance(v, int | float) or not math.isfinite(v):
                 raise ValueError(f"{name} must be a finite number, got {v!r}")
@@ -125,7 +134,8 @@ def update_inverse_gamma(inverse_gamma: float, t_start_pred_s: float, t_start_s:
     """
     if not (math.isfinite(t_start_s) and math.isfinite(t_start_pred_s)):
         return inverse_gamma
-    c = saturated((t_start_pred_s - t_start_s) / laws.sigma_s, laws.dead_band)
+    c = saturated((t_start_pred_s + laws.contact_margin_s - t_start_s) / laws.sigma_s,
+                  laws.dead_band)
     lo, hi = laws.inverse_gamma_bounds
     return float(np.clip(inverse_gamma + laws.rho * c, lo, hi))
 
@@ -143,27 +153,41 @@ def update_p1(p1_bar: float, s1: float, laws: LearningLaws) -> float:
 
 
 # --------------------------------------------------------------------------------------
-def _moving_average(x: np.ndarray, n: int) -> np.ndarray:
-    if n <= 1:
-        return x.copy()
-    k = np.ones(n) / n
-    pad = np.concatenate([np.full(n // 2, x[0]), x, np.full(n - 1 - n // 2, x[-1])])
-    return np.convolve(pad, k, mode="valid")
+def slip_rate_per_s(t_s: np.ndarray, slip: np.ndarray, window_s: float = 0.01) -> np.ndarray:
+    """Rate of fall of the slip, -ds/dt in 1/s, by a centred local linear fit over ``window_s``.
+
+    (Savitzky-Golay derivative of order 1; the ends are padded with the end values.)
+    """
+    t = np.asarray(t_s, dtype=float)
+    s = np.asarray(slip, dtype=float)
+    dt = float(t[1] - t[0])
+    n = max(int(round(window_s / dt)) | 1, 3)
+    k = np.arange(n) - (n - 1) / 2
+    w = k / (k @ k) / dt
+    pad = np.concatenate([np.full(n // 2, s[0]), s, np.full(n // 2, s[-1])])
+    return -np.convolve(pad, w[::-1], mode="valid")
 
 
 def detect_contact(t_s: np.ndarray, speed_in_rad_s: np.ndarray, speed_out_rad_s: np.ndarray,
-                   *, threshold: float = 0.02, window_s: float = 0.12,
-                   smooth_s: float = 0.005) -> float:
-    """Contact time from the measured shaft speeds: when the slip starts to fall.
+                   *, drop: float = 0.03, rise_fraction: float = 0.2, window_s: float = 0.01,
+                   search_s: float = 0.3) -> float:
+    """Contact time from the measured shaft speeds: when the torque transfer commences.
 
-    Before contact only the oil-film drag acts, so the slip falls slowly and almost
-    linearly; after contact the friction torque builds up and the slip bends down. The
-    detector (1) finds the first time the smoothed slip is ``threshold`` below its
-    initial value, then (2) locates the knee before it by least squares: for each
-    candidate knee ``t0`` in the preceding ``window_s`` it fits
-    ``s = a + b t + c max(t - t0, 0)^2`` (linear drag phase, torque ramping after contact)
-    and keeps the ``t0`` with the smallest residual. Quantisation and noise of the encoders
-    average out in the fit.
+    Before contact only the oil-film drag acts and the slip falls slowly; once the piston
+    presses the plates the friction torque builds up and the rate of fall of the slip rises
+    steeply. The detector
+
+    1. finds the first big slip drop (the slip ``drop`` below its initial value),
+    2. takes the peak slip rate in the 50 ms after it and the drag-phase rate before it (10th
+       percentile over the preceding ``search_s``),
+    3. finds the last time before the peak at which the rate was still below
+       ``rise_fraction`` of the way from the drag rate to the peak,
+    4. and refines it by a straight line through the rate's rise there, extrapolated back
+       to the local drag rate.
+
+    On the simulated bench (M/T encoders) the error is a few ms whenever the contact
+    transmits torque; a contact at the kiss point that transmits none is, physically,
+    found when the torque does build up.
 
     Parameters
     ----------
@@ -171,49 +195,53 @@ def detect_contact(t_s: np.ndarray, speed_in_rad_s: np.ndarray, speed_out_rad_s:
         Sample times, s.
     speed_in_rad_s, speed_out_rad_s : ndarray
         Measured input and output shaft speeds, rad/s.
-    threshold : float
-        Slip drop that certainly means contact (dimensionless).
+    drop : float
+        Slip drop that certainly means the clutch is transmitting torque.
+    rise_fraction : float
+        Fraction of the rate rise that marks its start.
     window_s : float
-        How far before the threshold crossing the knee is searched, s.
-    smooth_s : float
-        Moving-average length applied to the slip before the threshold test, s.
+        Length of the local fit of the slip rate, s.
+    search_s : float
+        How far before the slip drop the drag-phase rate is taken, s.
 
     Returns
     -------
     float
-        Contact time in s, or NaN if the slip never drops by ``threshold``.
+        Contact time in s, or NaN if the slip never drops by ``drop``.
     """
     t = np.asarray(t_s, dtype=float)
     s = normalized_slip(speed_in_rad_s, speed_out_rad_s)
     if t.size != s.size or t.size < 10:
         raise ValueError("t_s and the speeds must have the same length (at least 10 samples)")
-    if not np.all(np.isfinite(s)):
-        good = np.isfinite(s)
-        if good.sum() < 10:
-            return math.nan
+    good = np.isfinite(s)
+    if good.sum() < 10:
+        return math.nan
+    if not good.all():
         s = np.interp(t, t[good], s[good])
     dt = float(t[1] - t[0])
-    ss = _moving_average(s, max(int(round(smooth_s / dt)), 1))
-    s0 = float(np.median(ss[: max(int(0.02 / dt), 1)]))
-    below = np.flatnonzero(ss < s0 - threshold)
+    r = slip_rate_per_s(t, s, window_s)
+    s0 = float(np.median(s[: max(int(0.02 / dt), 1)]))
+    below = np.flatnonzero(s < s0 - drop)
     if below.size == 0:
         return math.nan
-    k_thr = int(below[0])
-    k_lo = max(k_thr - int(round(window_s / dt)), 0)
-    k_hi = min(k_thr + int(round(0.03 / dt)), s.size)
-    tt = t[k_lo:k_hi]
-    yy = s[k_lo:k_hi]
-    best, best_t0 = math.inf, float(t[k_thr])  # fallback: the threshold crossing
-    base = np.column_stack([np.ones_like(tt), tt - tt[0]])
-    for t0 in tt[:-5]:
-        knee = np.maximum(tt - t0, 0.0) ** 2
-        a = np.column_stack([base, knee])
-        coef, *_ = np.linalg.lstsq(a, yy, rcond=None)
-        r = yy - a @ coef
-        sse = float(r @ r)
-        if sse < best and coef[2] < 0:
-            best, best_t0 = sse, float(t0)
-    return best_t0
+    k_drop = int(below[0])
+    k_hi = min(k_drop + int(0.05 / dt), s.size)
+    k_peak = k_drop + int(np.argmax(r[k_drop:k_hi]))
+    peak = float(r[k_peak])
+    k_lo = max(k_drop - int(search_s / dt), 0)
+    base = float(np.percentile(r[k_lo:k_drop], 10)) if k_drop > k_lo + 5 else 0.0
+    thr = base + rise_fraction * (peak - base)
+    under = np.flatnonzero(r[k_lo:k_peak + 1] < thr)
+    k_c = k_lo + (int(under[-1]) + 1 if under.size else 0)
+    n_fit = max(int(round(window_s / dt)), 2)
+    a, b = max(k_c - n_fit, 0), min(k_c + n_fit, k_peak)
+    if b - a < 3:
+        return float(t[k_c])
+    slope, icpt = np.polyfit(t[a:b + 1], r[a:b + 1], 1)
+    local = float(np.median(r[max(k_c - 3 * n_fit, 0):max(k_c - n_fit, 1)]))
+    if slope <= 0:
+        return float(t[k_c])
+    return float(np.clip((local - icpt) / slope, t[max(k_c - 3 * n_fit, 0)], t[k_c]))
 
 
 def slip_at(t_s: np.ndarray, slip: np.ndarray, time_s: float, half_window_s: float = 0.005

@@ -27,11 +27,13 @@ block      rows                meaning
 =========  ==================  ======================================================
 
 where v is the predicted pressure p (``LowLevelConfig.piston_input = "pressure"``, the
-default) or the command u (``"command"``). With ``LowLevelConfig.cap_pressure_before_switch`` (default) the pressures from the contact
-sample K1-N up to K1 are also bounded by p1 (a time-varying (1l)). The column bounds carry
-(1e) z(K1-N) = z_final,
-(1f) p(K1) = p1, (1j) 0 <= s <= 1, (1k) the command bounds and (1l) the pressure and
-position bounds. The cost is (1a): 1 on every slip, beta on every d+ and d-.
+default) or the command u (``"command"``). With ``LowLevelConfig.cap_pressure_before_switch``
+(default) the pressures from the contact sample K1-N up to K1 are also bounded by p1 (a
+time-varying (1l)) and may not fall (rows ``PB``: p(k+1) - p(k) >= 0): after contact the
+pressure builds up to p1. The column bounds carry (1e) z(K1-N) = z_final, (1f) p(K1) = p1,
+(1j) 0 <= s <= 1, (1k) the command bounds and (1l) the pressure and position bounds. The
+cost is (1a): 1 on every slip, beta on every d+ and d-, and ``switch_jerk_weight`` on the
+slack of the elastic acceleration row at K1+1.
 
 The matrix pattern depends only on ``K1``, the configuration and the model orders; its
 values are an affine function of the parameter vector ``theta = [1, f1, b1, f2, b2, fs,
@@ -288,6 +290,15 @@ class LPStructure:
         blocks["DU"] = (row0, row0 + ks.size)
         row0 += ks.size
 
+        if cfg.cap_pressure_before_switch:
+            # from contact to the switch the pressure builds up: p(k+1) - p(k) >= 0
+            ks = np.arange(m_c, k1)
+            r = row0 + ks - m_c
+            add(r, cp + ks + 1, 0, 1.0)
+            add(r, cp + ks, 0, -1.0)
+            blocks["PB"] = (row0, row0 + ks.size)
+            row0 += ks.size
+
         # (1i): from K1 + 1 (K1 + 2) on only LP slips appear; with slip_limits_from_switch
         # the acceleration row at K1 + 1 uses the constant slip before K1 (see instance())
         first = k1 + 1
@@ -359,6 +370,9 @@ class LPStructure:
         lo, hi = blocks["ZD"]
         row_lower[lo:hi] = -INF
         row_upper[lo:hi] = cfg.epsilon_per_s
+        if "PB" in blocks:
+            lo, hi = blocks["PB"]
+            row_upper[lo:hi] = INF
         lo, hi = blocks["SD"]
         row_lower[lo:hi] = -cfg.sdot_max_per_s * cfg.sample_time_s
         row_upper[lo:hi] = cfg.sdot_max_per_s * cfg.sample_time_s

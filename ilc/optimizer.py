@@ -140,10 +140,11 @@ class LowLevelConfig:
         slip per sample^2 (1e4: violating by the whole limit 0.0012 costs as much as 12
         samples of unit slip).
     cap_pressure_before_switch : bool
-        Bound the predicted pressure by p1 from the contact sample K1-N up to the switch K1
-        (a time-varying output bound (1l)): after contact the pressure builds up to the
-        transition pressure rather than overshooting it, so the torque in the N samples
-        before K1 is governed by p1, the quantity the learning law (3) adjusts.
+        From the contact sample K1-N up to the switch K1 the predicted pressure may not
+        fall and is bounded by p1 (time-varying output bounds (1l)): after contact the
+        pressure builds up to the transition pressure rather than overshooting it or
+        dipping below the kiss point, so the torque in the N samples before K1 is governed
+        by p1, the quantity the learning law (3) adjusts.
     beta : float
         Weight of sum |du| in (1a), per command unit.
     sdot_max_per_s : float
@@ -215,7 +216,8 @@ class LowLevelConfig:
                 continue  # no check of solver answers (benchmarks of naive use only)
             if isinstance(v, float | int) and not isinstance(v, bool) and not math.isfinite(v):
                 raise ValueError(f"LowLevelConfig.{f.name} must be finite, got {v!r}")
-        positive = ("sample_time_s", "z_final", "switch_jerk_weight", "piston_pole_hz", "sdot_max_per_s",
+        positive = ("sample_time_s", "z_final", "switch_jerk_weight", "piston_pole_hz",
+                    "sdot_max_per_s",
                     "sddot_max_per_s2", "time_limit_per_lp_s", "feas_tol", "osqp_eps")
         for name in positive:
             if not getattr(self, name) > 0:
@@ -513,7 +515,8 @@ class CvxpyLP:
             p[nk1:] >= cfg.p_lb_bar,
             p[nk1:] <= cfg.p_ub_bar,
             p[k1] == p1,
-            *([p[m_c:k1] <= p1] if cfg.cap_pressure_before_switch else []),
+            *([p[m_c:k1] <= p1, cp.diff(p[m_c:k1 + 1]) >= 0]
+              if cfg.cap_pressure_before_switch else []),
             s >= 0,
             s <= 1,
             z[0] == 0,

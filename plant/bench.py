@@ -59,6 +59,9 @@ class SimulatedBench:
         self.seed = seed
         self._rng = np.random.default_rng(seed)
         self._params = kernel_parameters(config)
+        # the encoders' line-position errors are a property of the hardware: fixed per bench
+        lines = np.random.default_rng([seed, 7]).standard_normal((2, config.encoder_counts_per_rev))
+        self._lines_in, self._lines_out = lines * config.encoder_line_error_counts
         self._mux = np.asarray(config.friction_mu_slip_speed_rad_s, dtype=float)
         self._muy = np.asarray(config.friction_mu, dtype=float)
 
@@ -155,15 +158,24 @@ class SimulatedBench:
             p = np.round(p / res) * res
         return np.clip(p, *PRESSURE_SENSOR_RANGE_BAR)
 
-    def _encoder_speed(self, theta: np.ndarray, theta_before: np.ndarray) -> np.ndarray:
-        """Speed from a quantised encoder angle by a moving difference over the window."""
+    def _encoder_speed(self, theta: np.ndarray, theta_before: np.ndarray,
+                       line_errors: np.ndarray) -> np.ndarray:
+        """Speed of an incremental encoder by the M/T method.
+
+        At each sample the edges of the last ``speed_window_s`` are counted (M) and the
+        time between the first and the last of them is measured on the capture timer (T):
+        speed = (M - 1) counts / T. The lines sit at their nominal angles plus a fixed
+        random error (``line_errors``, in counts; the same for every engagement of this
+        bench), edge times are quantised to the timer period, and with fewer than two edges
+        in the window the shaft reads as standing. The counter's zero is at a random phase.
+        """
         cfg = self.config
         dtheta = 2.0 * np.pi / cfg.encoder_counts_per_rev
         w = max(int(round(cfg.speed_window_s / self.sample_time)), 1)
-        offset = self._rng.uniform(0.0, dtheta)
-        full = np.concatenate([theta_before[-w:], theta]) + offset
-        counts = np.floor(full / dtheta)
-        return (counts[w:] - counts[:-w]) * dtheta / (w * self.sample_time)
+        phase = self._rng.uniform(0.0, dtheta)
+        th = np.maximum.accumulate(np.concatenate([theta_before, theta])) + phase
+        return K.encoder_mt(th, theta_before.size, self.sample_time, dtheta, w, line_errors,
+                            1.0 / cfg.encoder_timer_hz)
 
     def _engagement(self, cmd, ts_cmd, kind, state, out, p_meas) -> Engagement:
         cfg = self.config
@@ -171,10 +183,10 @@ class SimulatedBench:
         ts = self.sample_time
         t = np.arange(n) * ts
         w = max(int(round(cfg.speed_window_s / ts)), 1)
-        t_before = -np.arange(w, 0, -1) * ts
+        t_before = -np.arange(w + 1, 0, -1) * ts
         w_in = cfg.input_speed_rad_s
-        speed_in = self._encoder_speed(out[:, K.O_THIN], w_in * t_before)
-        speed_out = self._encoder_speed(out[:, K.O_THOUT], np.zeros(w))
+        speed_in = self._encoder_speed(out[:, K.O_THIN], w_in * t_before, self._lines_in)
+        speed_out = self._encoder_speed(out[:, K.O_THOUT], np.zeros(w + 1), self._lines_out)
         rng = self._rng
         current = out[:, K.O_I] + rng.standard_normal(n) * cfg.current_noise_a
         temp = cfg.temperature_c + rng.standard_normal(n) * cfg.temperature_noise_c

@@ -99,7 +99,7 @@ class BenchConfig:
         1.10e-3, "m", "FFH", "Spool travel at which P-A opens (overlap: the dead zone).")
     spool_stroke_max_m: float = _p(1.6e-3, "m", "FFH", "Maximum spool travel.")
     supply_edge_width_m: float = _p(
-        0.03, "m", "DES", "Area gradient of the P-A metering edge (15 mm2 fully open).")
+        0.015, "m", "DES", "Area gradient of the P-A metering edge (7.5 mm2 fully open).")
     tank_edge_width_m: float = _p(0.016, "m", "DES", "Area gradient of the A-T metering edge.")
     valve_bleed_m3: float = _p(
         1.1e-12, "m3", "DES",
@@ -121,7 +121,7 @@ class BenchConfig:
     line_volume_m3: float = _p(1.5e-5, "m3", "DES", "Oil volume between valve and feed orifice.")
     line_length_m: float = _p(0.8, "m", "DES", "Length of the drilled feed passages.")
     line_diameter_m: float = _p(
-        4.5e-3, "m", "DES", "Diameter of the feed passages (laminar, Hagen-Poiseuille).")
+        5.0e-3, "m", "DES", "Diameter of the feed passages (laminar, Hagen-Poiseuille).")
     feed_orifice_area_m2: float = _p(
         2.0e-5, "m2", "DES", "Rotary-feed orifice area (turbulent part of the line loss).")
     chamber_dead_volume_m3: float = _p(
@@ -136,12 +136,12 @@ class BenchConfig:
     return_spring_preload_n: float = _p(
         1000.0, "N", "DES", "Return spring preload (1 bar on the piston).")
     return_spring_rate_n_per_m: float = _p(
-        1.0e6, "N/m", "DES",
+        6.67e5, "N/m", "DES",
         "Return spring stiffness: the kiss point is at 3 bar, so the piston follows the "
         "pressure like a first-order lag (time constant R_line A^2 / k, ~0.3 s at 40 C, "
         "~0.1 s at 70 C), as the 1 Hz piston model of [ILC] section V-A assumes.")
     piston_gap_m: float = _p(
-        2.0e-3, "m", "FFH", "Piston stroke to the plates ([FFH] Table 1 has 1.3 mm).")
+        3.0e-3, "m", "DES", "Piston stroke to the plates (30 cm3 fill volume).")
     cushion_stiffness_n_per_m: float = _p(
         3.0e7, "N/m", "DES",
         "Stiffness of the plate pack's cushion (wave) springs after contact: 0.33 mm "
@@ -176,7 +176,12 @@ class BenchConfig:
     encoder_counts_per_rev: int = _p(
         4096, "-", "DES", "Incremental encoder counts per revolution (1024 lines x 4).")
     speed_window_s: float = _p(
-        0.004, "s", "DES", "Counting window of the speed estimate (moving difference).")
+        0.004, "s", "DES",
+        "Window of the speed estimate: edges counted over it and timed (M/T method).")
+    encoder_timer_hz: float = _p(
+        1.0e6, "Hz", "DES", "Clock that time-stamps encoder edges (capture timer).")
+    encoder_line_error_counts: float = _p(
+        0.05, "count", "DES", "Std of the encoder line-position errors, in counts.")
     current_noise_a: float = _p(0.001, "A", "DES", "Std of the current feedback noise.")
     temperature_noise_c: float = _p(0.1, "degC", "DES", "Std of the temperature sensor noise.")
     substeps_per_sample: int = _p(

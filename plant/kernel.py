@@ -378,3 +378,50 @@ def run(s: np.ndarray, p: np.ndarray, mux: np.ndarray, muy: np.ndarray,
         for _ in range(n_sub):
             _substep(s, scratch, p, mux, muy, i_cmd[k], h)
             s[S_PSENS] += (s[S_PV] - s[S_PSENS]) * p[P_SENS_DECAY]
+
+
+@njit(cache=True)
+def encoder_mt(theta: np.ndarray, n_before: int, ts: float, dtheta: float, window: int,
+               line_err: np.ndarray, tick: float) -> np.ndarray:
+    """Speed of an incremental encoder by the M/T method (see ``SimulatedBench``).
+
+    ``theta`` holds the shaft angle (rad, non-decreasing) at the sample instants, the first
+    ``n_before`` of them before t = 0. Edges sit at ``(c + line_err[c % n]) dtheta``; their
+    times are interpolated linearly within a sample interval and quantised to ``tick``.
+    Returns the speed (rad/s) at each of the samples after the first ``n_before``.
+    """
+    n_tot = theta.shape[0]
+    n_lines = line_err.shape[0]
+    # edge times (upper bound on their number from the angle travelled)
+    n_max = int((theta[n_tot - 1] - theta[0]) / dtheta) + 3
+    t_edge = np.empty(n_max)
+    m = 0
+    c = int(math.floor(theta[0] / dtheta)) + 1
+    for k in range(n_tot - 1):
+        a0 = theta[k]
+        a1 = theta[k + 1]
+        while True:
+            ang = (c + line_err[c % n_lines]) * dtheta
+            if ang > a1 or m >= n_max:
+                break
+            if ang >= a0:
+                frac = (ang - a0) / (a1 - a0) if a1 > a0 else 0.0
+                t = ((k - n_before) + frac) * ts
+                t_edge[m] = round(t / tick) * tick
+                m += 1
+            c += 1
+    out = np.zeros(n_tot - n_before)
+    lo = 0
+    hi = 0
+    for k in range(n_tot - n_before):
+        t_now = k * ts
+        while hi < m and t_edge[hi] <= t_now:
+            hi += 1
+        while lo < hi and t_edge[lo] <= t_now - window * ts:
+            lo += 1
+        count = hi - lo
+        if count >= 2:
+            span = t_edge[hi - 1] - t_edge[lo]
+            if span > 0.0:
+                out[k] = (count - 1) * dtheta / span
+    return out

@@ -177,12 +177,17 @@ def test_sensors_show_no_piston_and_realistic_noise(ramp_40):
     assert np.allclose(np.diff(m.t), TS)
     noise = m.pressure_bar[-300:] - tr.pressure_bar[-300:]
     assert 0.01 < np.std(noise) < 0.03
-    # encoder speed resolution: 2 pi / (counts * window)
+    # M/T encoders: the speed is the mean over the counting window (4 ms), from edge times;
+    # line errors of 0.05 count and the 1 MHz timer leave a few hundredths of a rad/s
     cfg = BenchConfig()
-    step = 2 * np.pi / (cfg.encoder_counts_per_rev * cfg.speed_window_s)
-    levels = np.unique(np.round(m.speed_out_rad_s / step, 6))
-    assert np.allclose(levels, np.round(levels))
-    assert np.max(np.abs(m.speed_out_rad_s - tr.speed_out_rad_s)) < 3 * step + 1.0
+    w = int(round(cfg.speed_window_s / TS))
+    win_mean = np.convolve(tr.speed_out_rad_s, np.ones(w) / w)[: tr.t.size]
+    moving = (tr.speed_out_rad_s > 5.0) & (tr.t < tr.lockup_time_s - 0.02)
+    err = m.speed_out_rad_s[moving] - win_mean[moving]
+    assert np.std(err) < 0.1 and abs(np.mean(err)) < 0.05
+    assert abs(np.mean(m.speed_in_rad_s) - cfg.input_speed_rad_s) < 0.01
+    assert 0.0 < np.std(m.speed_in_rad_s) < 0.1
+    assert np.all(m.speed_out_rad_s[:5] == 0.0)  # a standing shaft gives no edges
 
 
 def test_same_seed_same_traces_new_seed_new_noise():
