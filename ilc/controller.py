@@ -86,13 +86,21 @@ class ControllerConfig:
     laws : LearningLaws
         Gains of eqs. (2) and (3).
     gamma0 : float
-        Initial piston-model gain, normalised travel per command unit.
+        Initial piston-model gain, normalised travel per bar (the piston model is driven
+        by the predicted pressure). Deliberately poor, as in the paper: 1/gamma0 = 6 bar,
+        about 20 % above what the default bench converges to at 40 C (~5 bar), so the
+        first plans fill too long and the piston hits the plates under fill pressure.
     p1_0_bar : float
-        Initial transition pressure, bar.
+        Initial transition pressure, bar. Deliberately poor: 6 bar, about 1.5 bar above
+        the converged value at 8.4 kg m2 (too much torque at K1*, s1 well below 0.9).
     nb, nf, nk : int
         Structure of the three output-error models (third order, same small delay). The slip
         model is an integrator times a slip-rate model with ``nf - 1`` poles (the slip is
         the integral of the clutch torque); its estimator identifies the rate.
+    valve_dead_zone_a : float
+        Current below which the valve gives no pressure, A: the input offset of the
+        pressure models for a current command (from the valve's EOL characterisation or
+        its data sheet; about 130-150 mA).
     slip_nb : int
         Numerator length of the slip(-rate) model. One coefficient: more pressure can only
         make the slip fall faster (a numerator with sign changes fits a batch as well but
@@ -111,9 +119,9 @@ class ControllerConfig:
     """
 
     command_kind: str = "current"
-    low_level: LowLevelConfig = field(default_factory=LowLevelConfig)
+    low_level: LowLevelConfig = field(default_factory=lambda: LowLevelConfig(beta=1.0))
     laws: LearningLaws = field(default_factory=LearningLaws)
-    gamma0: float = 1.0
+    gamma0: float = 1.0 / 6.0
     p1_0_bar: float = 6.0
     nb: int = 3
     nf: int = 3
@@ -121,6 +129,7 @@ class ControllerConfig:
     forgetting: float = 0.7
     passes: int = 30
     slip_nb: int = 1
+    valve_dead_zone_a: float = 0.14
     slip_leak: float = 0.9999
     feedforward: FeedforwardProfile = field(default_factory=FeedforwardProfile)
     tail_ramp_s: float = 0.3
@@ -196,6 +205,19 @@ class LearnReport:
     model_updates: dict[str, str]
 
 
+def pressure_controller_config(**changes) -> ControllerConfig:
+    """The default controller for a pressure command (an inner pressure loop on the bench).
+
+    The command is the clutch pressure target in bar (0-20 bar), the feed-forward engagement
+    is :data:`PRESSURE_FEEDFORWARD`, and the |du| weight is per bar.
+    """
+    cfg = ControllerConfig(
+        command_kind="pressure",
+        low_level=LowLevelConfig(u_lb=0.0, u_ub=20.0, beta=0.1),
+        feedforward=PRESSURE_FEEDFORWARD)
+    return cfg.replace(**changes) if changes else cfg
+
+
 def integrate_slip_rate(rate: OutputErrorModel, leak: float = 0.9999) -> OutputErrorModel:
     """The slip model of a slip-rate model: ``s(k) = leak s(k-1) + rate(k)``.
 
@@ -252,10 +274,11 @@ class LearningController:
         self.p1_bar = float(cfg.p1_0_bar)
         ts = cfg.low_level.sample_time_s
         # offsets: with a pressure command the inner loop makes p follow the command at DC
-        # (no offset); with a current command the pressure models estimate the dead-zone
-        # current. The slip model always estimates its kiss-point command.
-        p_offset = "fixed" if cfg.command_kind == "pressure" else "input"
-        offsets = {"filling_pressure": p_offset, "slip_pressure": p_offset, "slip": "input"}
+        # (no offset); with a current command the pressure models start at the valve's
+        # dead-zone current (an offset estimated from the fill data is ill-conditioned:
+        # the fill pulse saturates the valve). The slip model estimates its kiss point.
+        offsets = {"filling_pressure": "fixed", "slip_pressure": "fixed", "slip": "input"}
+        u0 = 0.0 if cfg.command_kind == "pressure" else cfg.valve_dead_zone_a
         # the slip is the integral of the clutch torque: its model is an integrator times a
         # second-order slip-rate model, and the estimator identifies the slip rate
         orders = {"filling_pressure": (cfg.nb, cfg.nf), "slip_pressure": (cfg.nb, cfg.nf),
@@ -263,7 +286,8 @@ class LearningController:
         self.estimators = {
             name: BatchRecursiveOE(*orders[name], cfg.nk, sample_time_s=ts,
                                    forgetting=cfg.forgetting, passes=cfg.passes,
-                                   offset=offsets[name])
+                                   offset=offsets[name],
+                                   u_offset=None if name == "slip" else u0)
             for name in ("filling_pressure", "slip_pressure", "slip")}
         self.last_feasible: LowLevelResult | None = None
 

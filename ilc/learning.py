@@ -229,8 +229,13 @@ def detect_contact(t_s: np.ndarray, speed_in_rad_s: np.ndarray, speed_out_rad_s:
     k_peak = k_drop + int(np.argmax(r[k_drop:k_hi]))
     peak = float(r[k_peak])
     k_lo = max(k_drop - int(search_s / dt), 0)
-    base = float(np.percentile(r[k_lo:k_drop], 10)) if k_drop > k_lo + 5 else 0.0
-    thr = base + rise_fraction * (peak - base)
+    pre = r[k_lo:k_drop]
+    base = float(np.percentile(pre, 10)) if pre.size > 5 else 0.0
+    # noise of the rate estimate (robust, from the drag phase): the threshold stays well
+    # above it, so a weak torque rise (heavy load) is not dated by a noise crossing
+    noise = (1.4826 * float(np.median(np.abs(np.diff(pre)))) / math.sqrt(2.0)
+             if pre.size > 5 else 0.0)
+    thr = base + max(rise_fraction * (peak - base), min(4.0 * noise, 0.5 * (peak - base)))
     under = np.flatnonzero(r[k_lo:k_peak + 1] < thr)
     k_c = k_lo + (int(under[-1]) + 1 if under.size else 0)
     n_fit = max(int(round(window_s / dt)), 2)

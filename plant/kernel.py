@@ -386,7 +386,9 @@ def encoder_mt(theta: np.ndarray, n_before: int, ts: float, dtheta: float, windo
     """Speed of an incremental encoder by the M/T method (see ``SimulatedBench``).
 
     ``theta`` holds the shaft angle (rad, non-decreasing) at the sample instants, the first
-    ``n_before`` of them before t = 0. Edges sit at ``(c + line_err[c % n]) dtheta``; their
+    ``n_before`` of them before t = 0. Below about one count per window (a slow shaft) the
+    speed is the count over the period between the last two edges, bounded by the time
+    since the last edge (the period method). Edges sit at ``(c + line_err[c % n]) dtheta``; their
     times are interpolated linearly within a sample interval and quantised to ``tick``.
     Returns the speed (rad/s) at each of the samples after the first ``n_before``.
     """
@@ -424,4 +426,10 @@ def encoder_mt(theta: np.ndarray, n_before: int, ts: float, dtheta: float, windo
             span = t_edge[hi - 1] - t_edge[lo]
             if span > 0.0:
                 out[k] = (count - 1) * dtheta / span
+        elif hi >= 2:
+            # slow shaft, fewer than two edges in the window: period method on the last two
+            # edges, bounded by the time elapsed since the last one
+            period = max(t_edge[hi - 1] - t_edge[hi - 2], t_now - t_edge[hi - 1])
+            if period > 0.0:
+                out[k] = dtheta / period
     return out

@@ -1,0 +1,124 @@
+"""High-level learning laws (core paper eqs. 2, 3) and contact detection from speeds."""
+
+import math
+
+import numpy as np
+import pytest
+
+from ilc.learning import (
+    LearningLaws,
+    detect_contact,
+    saturated,
+    slip_at,
+    update_inverse_gamma,
+    update_p1,
+)
+from plant import kernel
+
+
+def test_saturated_has_dead_band_linear_part_and_saturation():
+    x = np.array([-3.0, -1.0, -0.6, -0.1, 0.0, 0.05, 0.1, 0.55, 1.0, 2.0])
+    c = saturated(x, dead_band=0.1)
+    np.testing.assert_allclose(c, [-1, -1, -5 / 9, 0, 0, 0, 0, 0.5, 1, 1])
+    # odd, bounded, continuous at the dead band edge
+    grid = np.linspace(-3, 3, 601)
+    np.testing.assert_allclose(saturated(grid, 0.2), -saturated(-grid, 0.2))
+    assert np.max(np.abs(saturated(grid, 0.2))) == 1.0
+    assert saturated(0.2 + 1e-9, 0.2) == pytest.approx(0.0, abs=1e-8)
+    assert isinstance(saturated(0.5), float)
+
+
+@pytest.mark.parametrize("bad", [-0.1, 1.0])
+def test_saturated_rejects_bad_dead_band(bad):
+    with pytest.raises(ValueError, match="dead_band"):
+        saturated(0.5, bad)
+
+
+def test_saturated_rejects_nan():
+    with pytest.raises(ValueError, match="NaN"):
+        saturated(np.array([0.1, np.nan]))
+
+
+def test_gamma_law_sign_dead_band_saturation_and_units():
+    laws = LearningLaws(rho=-0.4, sigma_s=0.05, dead_band=0.2, contact_margin_s=0.0)
+    inv = 5.0  # bar: the holding pressure of the piston model
+    # contact 40 ms earlier than predicted: the piston is faster than the model, so the
+    # model's gain must grow (1/gamma falls) by rho C(0.8) = 0.4 * 0.75 bar
+    assert update_inverse_gamma(inv, 0.16, 0.12, laws) == pytest.approx(5.0 - 0.3)
+    # later than predicted: 1/gamma rises
+    assert update_inverse_gamma(inv, 0.12, 0.16, laws) == pytest.approx(5.0 + 0.3)
+    # inside the dead band (|error| <= 10 ms): unchanged
+    assert update_inverse_gamma(inv, 0.12, 0.129, laws) == inv
+    # a huge error saturates: never more than |rho| per engagement
+    assert update_inverse_gamma(inv, 0.9, 0.1, laws) == pytest.approx(5.0 - 0.4)
+    # no contact detected (NaN): no learning from this engagement
+    assert update_inverse_gamma(inv, 0.12, math.nan, laws) == inv
+    # the margin moves the target: contact wanted 10 ms after t*_start
+    with_margin = LearningLaws(rho=-0.4, sigma_s=0.05, dead_band=0.2, contact_margin_s=0.01)
+    assert update_inverse_gamma(inv, 0.12, 0.13, with_margin) == inv
+    assert update_inverse_gamma(inv, 0.12, 0.12, with_margin) == inv  # 10 ms: dead band
+    # clipped to the safety bounds
+    tight = LearningLaws(inverse_gamma_bounds=(4.9, 5.1))
+    assert update_inverse_gamma(inv, 0.9, 0.1, tight) == pytest.approx(4.9)
+
+
+def test_p1_law_sign_dead_band_and_saturation():
+    laws = LearningLaws(tau_bar=-0.5, varsigma=0.04, dead_band=0.2, s1_target=0.9)
+    # the slip fell further than wanted (too much torque at K1*): lower p1
+    assert update_p1(5.0, 0.85, laws) == pytest.approx(4.5)  # |error| 1.25 varsigma: saturated
+    assert update_p1(5.0, 0.88, laws) == pytest.approx(5.0 - 0.5 * (0.5 - 0.2) / 0.8)
+    # not enough torque: raise p1, at most |tau| per engagement
+    assert update_p1(5.0, 0.99, laws) == pytest.approx(5.5)
+    assert update_p1(5.0, 0.905, laws) == 5.0  # dead band: 0.005 slip
+    assert update_p1(5.0, math.nan, laws) == 5.0
+
+
+@pytest.mark.parametrize(
+    ("field", "value"), [("sigma_s", 0.0), ("varsigma", -1.0), ("dead_band", 1.0),
+                         ("s1_target", 1.2), ("rho", math.nan),
+                         ("p1_bounds_bar", (5.0, 1.0))])
+def test_learning_laws_validate(field, value):
+    with pytest.raises(ValueError, match=field):
+        LearningLaws(**{field: value})
+
+
+def synthetic_speeds(t_contact, alpha_drag, alpha_peak, rise_s, seed, w_in=50.0, ts=1e-3,
+                     duration=0.6):
+    """Output speed: drag acceleration, then torque ramping up after contact; measured
+    by the bench's M/T encoder model (4096 counts, 4 ms, 1 MHz, line errors)."""
+    t = np.arange(int(duration / ts)) * ts
+    alpha = alpha_drag + np.clip((t - t_contact) / rise_s, 0, 1) * (alpha_peak - alpha_drag)
+    alpha = np.where(t >= t_contact, alpha, alpha_drag * (1 + t / t_contact))
+    w_out = np.concatenate([[0.0], np.cumsum(alpha[:-1]) * ts])
+    theta = np.concatenate([[0.0], np.cumsum(0.5 * (w_out[1:] + w_out[:-1])) * ts])
+    rng = np.random.default_rng(seed)
+    lines = rng.standard_normal(4096) * 0.05
+    dtheta = 2 * np.pi / 4096
+    th = np.concatenate([np.zeros(5), theta]) + rng.uniform(0, dtheta)
+    w_meas = kernel.encoder_mt(th, 5, ts, dtheta, 4, lines, 1e-6)
+    th_in = np.concatenate([w_in * (np.arange(-5, 0) * ts), w_in * t])
+    w_in_meas = kernel.encoder_mt(th_in, 5, ts, dtheta, 4, lines[::-1].copy(), 1e-6)
+    return t, w_in_meas, w_meas
+
+
+@pytest.mark.parametrize("seed", range(4))
+@pytest.mark.parametrize(("alpha_peak", "rise_s", "tol_s"),
+                         [(80.0, 0.02, 0.004), (25.0, 0.04, 0.012)])
+def test_contact_detected_from_noisy_encoder_speeds(seed, alpha_peak, rise_s, tol_s):
+    """Light load (fast torque rise): within 4 ms; heavy load (slow rise): within 12 ms."""
+    t_c = 0.1234 + 0.01 * seed
+    t, w_in, w_out = synthetic_speeds(t_c, 2.0, alpha_peak, rise_s, seed)
+    est = detect_contact(t, w_in, w_out)
+    assert est == pytest.approx(t_c, abs=tol_s)
+
+
+def test_no_contact_detected_when_the_slip_never_drops():
+    t, w_in, w_out = synthetic_speeds(10.0, 1.0, 1.0, 0.02, 0, duration=0.3)
+    assert math.isnan(detect_contact(t, w_in, w_out))
+
+
+def test_slip_at_averages_around_the_time_and_is_nan_outside():
+    t = np.arange(100) * 0.001
+    s = 1.0 - t
+    assert slip_at(t, s, 0.05) == pytest.approx(0.95, abs=1e-3)
+    assert math.isnan(slip_at(t, s, 2.0))
