@@ -274,6 +274,14 @@ class HysteresisFeedforward(_SafeLoop):
         EOL table (main-loop fits) and Factor tables of the valve.
     deadband_bar : float
         Trend-detection dead band of :class:`ExtremumMemory`, bar.
+    step_threshold_bar : float or None
+        Step landing (an extension of the paper, ``None`` switches it off): a jump of the
+        target by more than this within one step is memorised as an overshoot of the
+        same size followed by a return, bar. The Factor tables come from quasi-static
+        triangles; after a fast change the spool overshoots and comes to rest on the
+        *other* friction edge (a fast rise ends on the descending main loop), which the
+        memory then knows. Until the target moves on, ``f`` is then the measured landing
+        of such a step (``characterisation.landing``, experiment 3) where there is one.
     release_bar : float
         Targets at or below this pressure give 0 A (clutch open), bar.
     current_max_a : float
@@ -289,24 +297,50 @@ class HysteresisFeedforward(_SafeLoop):
     name = "ff"
 
     def __init__(self, characterisation: ValveCharacterisation, *,
-                 deadband_bar: float = 0.005, release_bar: float = RELEASE_BAR,
-                 current_max_a: float = CURRENT_MAX_A) -> None:
+                 deadband_bar: float = 0.005, step_threshold_bar: float | None = 0.1,
+                 release_bar: float = RELEASE_BAR, current_max_a: float = CURRENT_MAX_A
+                 ) -> None:
         super().__init__(current_max_a)
+        if step_threshold_bar is not None and not step_threshold_bar > 0:
+            raise ValueError(f"step_threshold_bar must be > 0 or None, got "
+                             f"{step_threshold_bar!r}")
         self.eol = EOLTable(characterisation)
         self.f_maxima = _FactorLookup(characterisation.factor_maxima)
         self.f_minima = _FactorLookup(characterisation.factor_minima)
+        self.landing = characterisation.landing
         self.memory = ExtremumMemory(deadband_bar)
+        self.step_threshold_bar = step_threshold_bar
         self.release_bar = float(release_bar)
-        self.f = 1.0
+        self._reset()
 
     def _reset(self) -> None:
         self.memory.reset()
         self.f = 1.0
+        self.stepped = False
+        self.switched = False
+        self._prev = self.memory.initial_bar
+        self._landed = math.nan
+        self._landed_f = 1.0
 
     def coefficient(self, target_bar: float) -> float:
         """Update the extremum memory with the target and return the coefficient ``f``."""
         mem = self.memory
-        trend = mem.update(target_bar)
+        thr = self.step_threshold_bar
+        prev = self._prev
+        self._prev = target_bar
+        old_trend = mem.trend
+        self.stepped = thr is not None and abs(target_bar - prev) > thr
+        if self.stepped:
+            mem.update(target_bar + (target_bar - prev))  # the overshoot ...
+        trend = mem.update(target_bar)                    # ... and the return
+        self.switched = self.stepped or trend != old_trend
+        if self.stepped and self.landing is not None:
+            self._landed = target_bar
+            self._landed_f = self.landing(target_bar - prev)
+        if self._landed == self._landed:
+            if abs(target_bar - self._landed) <= mem.deadband_bar:
+                return self._landed_f  # resting where the step landed
+            self._landed = math.nan
         ext = mem.stack[-1]
         if trend > 0:
             return self.f_minima(target_bar - ext, ext)
@@ -359,31 +393,45 @@ class PIDGains:
         Integral gain, A/(bar s).
     kd_a_s_per_bar : float
         Derivative gain (on the measurement), A s/bar.
+    error_filter_s : float
+        Time constant of the first-order filter of the error fed to P and I (the sensor
+        noise, 0.02 bar on the bench), s.
+    error_dead_zone_bar : float
+        P and I see the filtered error shrunk by this dead zone, bar: errors within the
+        valve's stick-slip resolution are left alone (after it comes to rest the spool sits
+        at its static friction limit, and any nudge of the current makes it slip and jump).
     derivative_filter_s : float
         Time constant of the first-order filter of the derivative, s.
     integral_min_a, integral_max_a : float
         Bounds of the integral term, A.
     integration_band_bar : float
-        The integral only runs while ``|e|`` is below this, bar (``inf``: always). With a
-        feed-forward the integral only trims the residual; large errors (a filling clutch,
-        a step) are left to the feed-forward and the proportional term, so it cannot wind
-        up.
+        While ``|e|`` is beyond this the integral does not integrate but leaks away with
+        ``leak_s`` (a filling clutch, a step: large errors are left to the feed-forward
+        and the proportional term, so the integral cannot wind up), bar; ``inf``: always
+        integrate.
+    leak_s : float
+        Time constant of that leak, s.
     """
 
-    kp_a_per_bar: float = 0.01
-    ki_a_per_bar_s: float = 1.5
+    kp_a_per_bar: float = 0.04
+    ki_a_per_bar_s: float = 1.0
     kd_a_s_per_bar: float = 0.0
+    error_filter_s: float = 0.01
+    error_dead_zone_bar: float = 0.0
     derivative_filter_s: float = 0.005
     integral_min_a: float = -0.1
     integral_max_a: float = 0.1
-    integration_band_bar: float = 1.0
+    integration_band_bar: float = 0.6
+    leak_s: float = 0.05
 
     def __post_init__(self) -> None:
-        for name in ("kp_a_per_bar", "ki_a_per_bar_s", "kd_a_s_per_bar",
-                     "derivative_filter_s", "integration_band_bar"):
+        for name in ("kp_a_per_bar", "ki_a_per_bar_s", "kd_a_s_per_bar", "error_filter_s",
+                     "error_dead_zone_bar", "derivative_filter_s", "integration_band_bar"):
             v = getattr(self, name)
             if not (isinstance(v, int | float) and v >= 0 and not math.isnan(v)):
                 raise ValueError(f"{name} must be a number >= 0, got {v!r}")
+        if not (isinstance(self.leak_s, int | float) and self.leak_s > 0):
+            raise ValueError(f"leak_s must be a number > 0, got {self.leak_s!r}")
         if not self.integral_min_a <= self.integral_max_a:
             raise ValueError("integral_min_a must not exceed integral_max_a")
 
@@ -391,12 +439,13 @@ class PIDGains:
 class PID:
     """Discrete PID with anti-windup, filtered derivative and clamped output.
 
-    ``u = offset + kp e + I + D`` with ``e = target - measured``. The integral
-    ``I += ki e dt`` is frozen (conditional integration) while the unclamped output is
-    beyond the current range in the direction the error pushes, or while ``|e|`` exceeds
-    the integration band, and is bounded to ``[integral_min_a, integral_max_a]``. The
-    derivative acts on the measurement (no kick on target steps) through a first-order
-    filter. The output is clamped to ``[0, current_max_a]``.
+    ``u = offset + kp e_f + I - kd dy_f/dt``, with ``e_f`` the filtered error
+    ``reference - measured``. Anti-windup: the integral ``I += ki e_f dt`` is frozen
+    (conditional integration) while the unclamped output is beyond the current range in
+    the direction the error pushes; beyond the integration band it leaks towards zero
+    instead; and it is bounded to ``[integral_min_a, integral_max_a]``. The derivative acts
+    on the measurement (no kick on target steps) through a first-order filter. The output
+    is clamped to ``[0, current_max_a]``.
 
     Parameters
     ----------
@@ -411,44 +460,88 @@ class PID:
         self.reset()
 
     def reset(self) -> None:
-        """Zero the integral and the derivative filter."""
+        """Zero the integral and the filters."""
         self.integral = 0.0
+        self.error = 0.0
         self._d = 0.0
         self._prev = math.nan
 
-    def update(self, target: float, measured: float, dt: float, offset: float = 0.0,
-               kp: float | None = None, ki: float | None = None,
-               kd: float | None = None) -> float:
-        """One step; optional ``kp, ki, kd`` override the gains (gain scheduling)."""
+    def update(self, reference: float, measured: float, dt: float, offset: float = 0.0, *,
+               kp: float | None = None, ki: float | None = None, kd: float | None = None,
+               dead_zone: float | None = None, integrate: bool = True) -> float:
+        """One step; ``kp, ki, kd, dead_zone`` override the gains (gain scheduling).
+
+        ``integrate=False`` holds the integral for this step.
+        """
         g = self.gains
         kp = g.kp_a_per_bar if kp is None else kp
         ki = g.ki_a_per_bar_s if ki is None else ki
         kd = g.kd_a_s_per_bar if kd is None else kd
-        e = target - measured
+        a = g.error_filter_s / (g.error_filter_s + dt)
+        self.error = e = a * self.error + (1.0 - a) * (reference - measured)
+        dz = g.error_dead_zone_bar if dead_zone is None else dead_zone
+        if dz > 0.0:
+            e = e - dz if e > dz else (e + dz if e < -dz else 0.0)
         if self._prev != self._prev:  # first sample: no derivative
             self._prev = measured
-        tau = g.derivative_filter_s
-        a = tau / (tau + dt)
-        self._d = a * self._d + (1.0 - a) * (measured - self._prev) / dt
+        b = g.derivative_filter_s / (g.derivative_filter_s + dt)
+        self._d = b * self._d + (1.0 - b) * (measured - self._prev) / dt
         self._prev = measured
-        d_term = -kd * self._d
-        p_term = kp * e
-        u = offset + p_term + self.integral + d_term
-        pushing_up = e > 0.0 and u >= self.current_max_a
-        pushing_down = e < 0.0 and u <= 0.0
-        if not (pushing_up or pushing_down) and abs(e) < g.integration_band_bar:
+        rest = offset + kp * e - kd * self._d
+        u = rest + self.integral
+        if abs(e) >= g.integration_band_bar:
+            self.integral *= math.exp(-dt / g.leak_s)
+        elif integrate and not ((e > 0.0 and u >= self.current_max_a)
+                                or (e < 0.0 and u <= 0.0)):
             i = self.integral + ki * e * dt
             self.integral = min(max(i, g.integral_min_a), g.integral_max_a)
-            u = offset + p_term + self.integral + d_term
+        u = rest + self.integral
         return min(max(u, 0.0), self.current_max_a)
 
 
-COMPOUND_GAINS = PIDGains()
-"""PID gains of the compound loop (tuned on the simulated valve, see experiments.valve)."""
+@dataclass(frozen=True)
+class CompoundConfig:
+    """Feedback settings of :class:`CompoundLoop` (tuned on the simulated valve).
 
-PID_ONLY_GAINS = PIDGains(integral_min_a=0.0, integral_max_a=CURRENT_MAX_A,
-                          integration_band_bar=math.inf)
-"""PID alone: the same gains, but the integral must carry the whole current."""
+    Attributes
+    ----------
+    hold : PIDGains
+        PID while the target holds still: the spool is at rest and the feedback corrects
+        where the feed-forward left it.
+    move_kp_a_per_bar, move_ki_a_per_bar_s : float
+        Gains while the target moves (``|dp/dt|`` above ``hold_rate_bar_s``): the spool
+        slides in stick-slip and a strong feedback would hunt, so only a slow trim.
+    move_dead_zone_bar : float
+        Error dead zone while the target moves (the spool slides, it is not sitting at its
+        static friction limit), bar.
+    hold_rate_bar_s : float
+        Rate of the (filtered) target below which it counts as still, bar/s.
+    hold_delay_s : float
+        The target must have been still this long before the ``hold`` gains apply, s.
+    rate_filter_s : float
+        Time constant of the target-rate filter, s.
+    reference_time_constant_s : float
+        The feedback compares the measurement with the target through this first-order
+        lag (the valve's own step response), so the transient the feed-forward is
+        already making is not fought or integrated, s.
+    step_guard_s : float
+        After a target step the integral waits this long (the landing transient), s.
+    """
+
+    hold: PIDGains = PIDGains(kp_a_per_bar=0.02, ki_a_per_bar_s=1.0, error_dead_zone_bar=0.02)
+    move_kp_a_per_bar: float = 0.0
+    move_ki_a_per_bar_s: float = 0.05
+    move_dead_zone_bar: float = 0.0
+    hold_rate_bar_s: float = 0.2
+    hold_delay_s: float = 0.05
+    rate_filter_s: float = 0.02
+    reference_time_constant_s: float = 0.008
+    step_guard_s: float = 0.03
+
+
+PID_ONLY_GAINS = PIDGains(kp_a_per_bar=0.06, ki_a_per_bar_s=5.0, integral_min_a=0.0,
+                          integral_max_a=CURRENT_MAX_A, integration_band_bar=math.inf)
+"""PID alone: without a feed-forward the integral must carry the whole current."""
 
 
 class PIDLoop(_SafeLoop):
@@ -473,31 +566,77 @@ class PIDLoop(_SafeLoop):
 
 
 class CompoundLoop(_SafeLoop):
-    """Compound control (Fig. 10): hysteresis feed-forward plus PID on the residual."""
+    """Compound control (Fig. 10): hysteresis feed-forward current plus PID current.
+
+    The PID acts on the residual ``r - p_measured`` where ``r`` is the target through the
+    reference lag of :class:`CompoundConfig`. Its integral is a trim of the branch the
+    feed-forward is on, so it restarts when the feed-forward switches branch (a reversal
+    or a step of the target), and waits ``step_guard_s`` after a step. Gains are
+    scheduled: the ``hold`` PID while the target holds still, a slow integral while it
+    moves.
+
+    Parameters
+    ----------
+    characterisation : ValveCharacterisation
+    config : CompoundConfig
+    deadband_bar, step_threshold_bar :
+        Of :class:`HysteresisFeedforward`.
+    release_bar, current_max_a : float
+        As for the other loops.
+    """
 
     name = "compound"
 
     def __init__(self, characterisation: ValveCharacterisation,
-                 gains: PIDGains = COMPOUND_GAINS, *, deadband_bar: float = 0.005,
-                 release_bar: float = RELEASE_BAR, current_max_a: float = CURRENT_MAX_A
-                 ) -> None:
+                 config: CompoundConfig = CompoundConfig(), *, deadband_bar: float = 0.005,
+                 step_threshold_bar: float | None = 0.1, release_bar: float = RELEASE_BAR,
+                 current_max_a: float = CURRENT_MAX_A) -> None:
         super().__init__(current_max_a)
+        self.config = config
         self.ff = HysteresisFeedforward(characterisation, deadband_bar=deadband_bar,
+                                        step_threshold_bar=step_threshold_bar,
                                         release_bar=release_bar, current_max_a=current_max_a)
-        self.pid = PID(gains, current_max_a)
+        self.pid = PID(config.hold, current_max_a)
         self.release_bar = float(release_bar)
+        self._reset()
 
     def _reset(self) -> None:
         self.ff.reset()
         self.pid.reset()
+        self._ref = math.nan
+        self._rate = 0.0
+        self._prev_target = math.nan
+        self._since_step = math.inf
+        self._still_s = 0.0
 
     def _compute(self, target: float, measured: float, dt: float) -> float:
+        cfg = self.config
         ff = self.ff.feedforward(target)
+        if self._ref != self._ref:
+            self._ref = measured
+            self._prev_target = target
+        a = cfg.reference_time_constant_s / (cfg.reference_time_constant_s + dt)
+        self._ref = a * self._ref + (1.0 - a) * target
+        if self.ff.stepped:
+            self._since_step = 0.0
+        else:
+            b = cfg.rate_filter_s / (cfg.rate_filter_s + dt)
+            self._rate = b * self._rate + (1.0 - b) * (target - self._prev_target) / dt
+        self._prev_target = target
         if target <= self.release_bar:
             self.pid.reset()
             return 0.0
-        return self.pid.update(target, measured, dt, offset=ff)
-
+        if self.ff.switched:
+            self.pid.integral = 0.0
+        self._since_step += dt
+        self._still_s = self._still_s + dt if abs(self._rate) < cfg.hold_rate_bar_s else 0.0
+        if self._still_s >= cfg.hold_delay_s:
+            kp, ki, dz = (cfg.hold.kp_a_per_bar, cfg.hold.ki_a_per_bar_s,
+                          cfg.hold.error_dead_zone_bar)
+        else:
+            kp, ki, dz = cfg.move_kp_a_per_bar, cfg.move_ki_a_per_bar_s, cfg.move_dead_zone_bar
+        return self.pid.update(self._ref, measured, dt, offset=ff, kp=kp, ki=ki,
+                               dead_zone=dz, integrate=self._since_step > cfg.step_guard_s)
 
 # --------------------------------------------------------------------------------------
 # fuzzy PID
@@ -644,14 +783,12 @@ class FuzzyPIDConfig:
         Dead-zone compensation: current added as soon as pressure is asked, A.
     """
 
-    base: PIDGains = PIDGains(kp_a_per_bar=0.01, ki_a_per_bar_s=1.5,
-                              integral_min_a=0.0, integral_max_a=CURRENT_MAX_A,
-                              integration_band_bar=math.inf)
-    error_full_scale_bar: float = 1.0
+    base: PIDGains = PID_ONLY_GAINS
+    error_full_scale_bar: float = 3.0
     error_rate_full_scale_bar_s: float = 100.0
     error_rate_filter_s: float = 0.01
-    dkp_full_scale_a_per_bar: float = 0.01
-    dki_full_scale_a_per_bar_s: float = 1.8
+    dkp_full_scale_a_per_bar: float = 0.03
+    dki_full_scale_a_per_bar_s: float = 6.0
     dkd_full_scale_a_s_per_bar: float = 0.0
     dead_zone_current_a: float = 0.133
 
