@@ -98,6 +98,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quiet", action="store_true", help="no progress bar or summary")
     _add_plant_options(p)
 
+    p = sub.add_parser("valve", help="valve tests of the inner pressure loops (paper section 4)")
+    p.add_argument("--test", choices=("steady", "dynamic", "step", "triangle", "all"),
+                   default="all", help="valve test (default: all)")
+    p.add_argument("--controller", choices=("none", "ff", "pid", "compound", "fuzzy-pid", "all"),
+                   default="all", help="inner loop (default: all, with the comparison table)")
+    p.add_argument("--scale", type=_finite("--scale", 0.0, 1.0, strict=True), default=1.0,
+                   help="shorten the tests by this factor, for quick runs (default 1)")
+    p.add_argument("--out", type=Path, required=True, help="output folder (valve.json, PNGs)")
+    _add_plant_options(p)
+
     p = sub.add_parser("bench", help="benchmarks: solver timing, simulator and estimator speed")
     p.add_argument("--out", type=Path, required=True, help="output folder (bench.json)")
     p.add_argument("--repeats", type=_positive_int("--repeats"), default=20)
@@ -118,6 +128,9 @@ def main(argv: list[str] | None = None) -> int:
         if args.command == "campaign":
             from experiments.campaign import cli_campaign
             return cli_campaign(args)
+        if args.command == "valve":
+            from experiments.valve import cli_valve
+            return cli_valve(args)
         if args.command == "bench":
             from benchmarks.run import run_bench
             return run_bench(args)
