@@ -22,7 +22,14 @@ import numpy as np
 
 from identification import BatchRecursiveOE, OutputErrorModel, block_average, nrmse_fit
 from identification.segments import lockup_index, split_engagement
-from ilc.learning import LearningLaws, detect_contact, slip_at, update_inverse_gamma, update_p1
+from ilc.learning import (
+    LearningLaws,
+    contact_timing_error,
+    detect_contact,
+    slip_at,
+    update_inverse_gamma,
+    update_p1,
+)
 from ilc.optimizer import LowLevelConfig, LowLevelOptimizer, LowLevelResult, ModelSet
 from plant.interface import Measurement, normalized_slip
 
@@ -67,8 +74,8 @@ class FeedforwardProfile:
 
 
 PRESSURE_FEEDFORWARD = FeedforwardProfile(segments=(
-    (15.0, 15.0, 0.08), (3.6, 3.6, 0.15), (5.0, 5.0, 0.25), (6.5, 6.5, 0.25),
-    (6.5, 10.0, 0.5), (18.0, 18.0, 0.3)))
+    (12.0, 12.0, 0.10), (3.6, 3.6, 0.15), (5.0, 5.0, 0.25), (6.5, 6.5, 0.25),
+    (6.5, 10.0, 0.5), (12.0, 12.0, 0.3)))
 """The default feed-forward engagement of a pressure command (bar)."""
 
 
@@ -116,6 +123,10 @@ class ControllerConfig:
         ``tail_margin_s`` after the predicted synchronisation (or at the end of the LP
         horizon) the command ramps to its upper bound in ``tail_ramp_s`` and holds it for
         ``tail_hold_s`` to clamp the locked clutch, s.
+    sync_cut_slip : float
+        Predicted slip that counts as synchronised for the tail: the model's slow approach
+        to zero hangs on a kiss point a little too low, and a last 2 % of slip is closed by
+        the clamping ramp with little jerk.
     """
 
     command_kind: str = "current"
@@ -132,9 +143,10 @@ class ControllerConfig:
     valve_dead_zone_a: float = 0.14
     slip_leak: float = 0.9999
     feedforward: FeedforwardProfile = field(default_factory=FeedforwardProfile)
-    tail_ramp_s: float = 0.3
+    tail_ramp_s: float = 0.1
     tail_hold_s: float = 0.2
-    tail_margin_s: float = 0.05
+    tail_margin_s: float = 0.02
+    sync_cut_slip: float = 0.02
 
     def __post_init__(self) -> None:
         if self.command_kind not in COMMAND_KINDS:
@@ -175,6 +187,8 @@ class Plan:
     used: LowLevelResult | None
     command: np.ndarray
     fallback: bool = False
+    lp_samples: int = 0
+    """How many leading samples of ``command`` are the LP's (the rest is the lock-up tail)."""
 
     @property
     def k1(self) -> int | None:
@@ -208,12 +222,15 @@ class LearnReport:
 def pressure_controller_config(**changes) -> ControllerConfig:
     """The default controller for a pressure command (an inner pressure loop on the bench).
 
-    The command is the clutch pressure target in bar (0-20 bar), the feed-forward engagement
-    is :data:`PRESSURE_FEEDFORWARD`, and the |du| weight is per bar.
+    The command is the clutch pressure target in bar, bounded to 0-12 bar: while the piston
+    strokes, the valve's flow limit holds the pressure near 10-12 bar whatever the target,
+    and a target the loop can follow keeps the command-to-pressure models linear (a 20 bar
+    fill target saturates the loop and the LP then exploits the mis-fitted model). The
+    feed-forward engagement is :data:`PRESSURE_FEEDFORWARD`; the |du| weight is per bar.
     """
     cfg = ControllerConfig(
         command_kind="pressure",
-        low_level=LowLevelConfig(u_lb=0.0, u_ub=20.0, beta=0.1),
+        low_level=LowLevelConfig(u_lb=0.0, u_ub=12.0, beta=0.1),
         feedforward=PRESSURE_FEEDFORWARD)
     return cfg.replace(**changes) if changes else cfg
 
@@ -290,6 +307,7 @@ class LearningController:
                                    u_offset=None if name == "slip" else u0)
             for name in ("filling_pressure", "slip_pressure", "slip")}
         self.last_feasible: LowLevelResult | None = None
+        self._feasible_params: tuple[float, float] | None = None
 
     # -------------------------------------------------------------------------------
     @property
@@ -305,6 +323,35 @@ class LearningController:
             return None
         return ModelSet(ms[0], ms[1], integrate_slip_rate(ms[2], self.config.slip_leak))
 
+    def p1_reach_bar(self) -> float:
+        """Largest p1 the command can produce, bar: the pressure bound, and for a pressure
+        command its upper bound less 0.5 bar (p(K1) = p1 must be reachable with margin)."""
+        ll = self.config.low_level
+        reach = ll.p_ub_bar
+        if self.config.command_kind == "pressure":
+            reach = min(reach, ll.u_ub - 0.5)
+        return reach
+
+    def p1_sensitivity(self) -> float:
+        """Fall of the slip at K1* per bar of p1 predicted by the current slip model, 1/bar.
+
+        Over the N samples from contact to K1* the pressure ramps linearly to p1, so one bar
+        more of p1 adds on average half a bar; the slip model's rate gain (change of slip
+        per sample per command unit at steady state, B(1)/F'(1)) turns that into slip. For
+        a current command the pressure models' DC gain (bar per A) converts units. NaN
+        without a model.
+        """
+        rate = self.estimators["slip"].model
+        if rate is None:
+            return math.nan
+        gain = -float(rate.dc_gain)  # slip fall per sample per command unit
+        if self.config.command_kind == "current":
+            fill = self.estimators["filling_pressure"].model
+            bar_per_unit = float(fill.dc_gain) if fill is not None else math.nan
+            gain = gain / bar_per_unit if bar_per_unit > 0 else math.nan
+        n = self.config.low_level.n_contact
+        return gain * n / 2.0
+
     def with_tail(self, command: np.ndarray, sync_index: int | None = None) -> np.ndarray:
         """Append the lock-up tail: ramp to the command's upper bound, then hold it.
 
@@ -318,12 +365,29 @@ class LearningController:
         ts = self.sample_time_s
         top = cfg.low_level.u_ub
         if sync_index is not None:
-            cut = sync_index + int(round(cfg.tail_margin_s / ts))
-            command = command[:max(min(cut, command.size), 1)]
+            command = command[:self.lp_samples(command.size, sync_index)]
         ramp = np.linspace(command[-1], top, max(int(round(cfg.tail_ramp_s / ts)), 1) + 1)[1:]
         hold = np.full(int(round(cfg.tail_hold_s / ts)), top)
         return np.clip(np.concatenate([command, ramp, hold]), cfg.low_level.u_lb,
                        cfg.low_level.u_ub)
+
+    def sync_index(self, result: LowLevelResult) -> int | None:
+        """First sample from which the predicted slip stays below ``sync_cut_slip``."""
+        if result.slip is None:
+            return None
+        s = np.nan_to_num(result.slip, nan=1.0)
+        above = np.flatnonzero(s > self.config.sync_cut_slip)
+        if above.size == 0:
+            return 0
+        k = int(above[-1]) + 1
+        return k if k < s.size else None
+
+    def lp_samples(self, horizon: int, sync_index: int | None) -> int:
+        """LP command samples applied before the tail (cut after predicted sync)."""
+        if sync_index is None:
+            return horizon
+        cut = sync_index + int(round(self.config.tail_margin_s / self.sample_time_s))
+        return max(min(cut, horizon), 1)
 
     # -------------------------------------------------------------------------------
     def feedforward_plan(self) -> Plan:
@@ -344,17 +408,29 @@ class LearningController:
             raise RuntimeError("initialise() the models with a feed-forward engagement first")
         res = self.optimizer.solve(self.models, self.gamma, self.p1_bar,
                                    s_init=self.config.laws.s1_target)
+        if not res.ok and self._feasible_params is not None \
+                and self._feasible_params != (self.gamma, self.p1_bar):
+            # the learning laws moved gamma or p1 where the LP has no answer (e.g. a p1 the
+            # command cannot reach): go back to the last values that had one
+            log.warning("low level: %s (%s) with gamma=%.4g, p1=%.3g bar; reverting to the "
+                        "last feasible gamma=%.4g, p1=%.3g bar", res.status, res.message,
+                        self.gamma, self.p1_bar, *self._feasible_params)
+            self.gamma, self.p1_bar = self._feasible_params
+            res = self.optimizer.solve(self.models, self.gamma, self.p1_bar,
+                                       s_init=self.config.laws.s1_target)
         if res.ok:
             self.last_feasible = res
-            return Plan(result=res, used=res,
-                        command=self.with_tail(res.command, res.synchronisation_index))
+            self._feasible_params = (self.gamma, self.p1_bar)
+            sync = self.sync_index(res)
+            return Plan(result=res, used=res, command=self.with_tail(res.command, sync),
+                        lp_samples=self.lp_samples(res.horizon, sync))
         if self.last_feasible is not None:
             log.warning("low level: %s (%s); keeping the last feasible command (K1*=%s)",
                         res.status, res.message, self.last_feasible.k1)
-            return Plan(result=res, used=self.last_feasible,
-                        command=self.with_tail(self.last_feasible.command,
-                                               self.last_feasible.synchronisation_index),
-                        fallback=True)
+            last = self.last_feasible
+            sync = self.sync_index(last)
+            return Plan(result=res, used=last, command=self.with_tail(last.command, sync),
+                        fallback=True, lp_samples=self.lp_samples(last.horizon, sync))
         log.warning("low level: %s (%s) and no feasible command yet; repeating the "
                     "feed-forward engagement", res.status, res.message)
         ff = self.feedforward_plan()
@@ -393,7 +469,8 @@ class LearningController:
         # prediction fits before the update (the LP's predictions used this very command)
         pressure_fit = slip_fit = math.nan
         if used is not None:
-            kk = min(used.pressure_bar.size, p.size)
+            # only where the LP's command was applied (not the lock-up tail)
+            kk = min(plan.lp_samples, used.pressure_bar.size, p.size)
             pressure_fit = float(nrmse_fit(p[:kk], used.pressure_bar[:kk]))
             end = lockup_index(s[:kk], k1) or kk
             if end - k1 > 3:
@@ -401,9 +478,11 @@ class LearningController:
         # learning laws (only from an optimized engagement: they need t*_start and K1*)
         gamma_before, p1_before = self.gamma, self.p1_bar
         if used is not None and not plan.fallback:
+            timing = contact_timing_error(used.t_start_pred_s, t_start, cfg.laws)
             inv = update_inverse_gamma(1.0 / self.gamma, used.t_start_pred_s, t_start, cfg.laws)
             self.gamma = 1.0 / inv
-            self.p1_bar = update_p1(self.p1_bar, s1, cfg.laws)
+            p1 = update_p1(self.p1_bar, s1, cfg.laws, timing, self.p1_sensitivity())
+            self.p1_bar = min(p1, self.p1_reach_bar())
         # re-estimate the three models on their segments
         t0 = time.perf_counter()
         updates = self._estimate(u, p, s, k1, t_start, n_contact)

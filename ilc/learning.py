@@ -80,19 +80,27 @@ class LearningLaws:
         fill pressure at t*_start (1d); a piston that touches exactly then still carries
         the fill pressure into the plates, one that arrives a little later creeps in at
         the holding pressure. 0 gives the paper's law.
+    gate_p1_by_timing : bool
+        Scale the p1 step by the confidence in the contact timing (:func:`update_p1`).
+    p1_reference_sensitivity : float
+        Fall of s1 per bar of p1 for which ``tau_bar`` is tuned, 1/bar (0.04: the default
+        bench at 8.4 kg m2). With the slip model's own sensitivity the controller scales
+        the p1 step by the ratio (:func:`update_p1`).
     inverse_gamma_bounds : tuple of float
         Safety bounds on 1/gamma, command units.
     p1_bounds_bar : tuple of float
         Safety bounds on p1, bar.
     """
 
-    rho: float = -0.4
-    sigma_s: float = 0.05
-    tau_bar: float = -0.5
-    varsigma: float = 0.04
-    dead_band: float = 0.2
+    rho: float = -0.5
+    sigma_s: float = 0.06
+    tau_bar: float = -0.3
+    varsigma: float = 0.03
+    dead_band: float = 0.15
     s1_target: float = 0.9
-    contact_margin_s: float = 0.01
+    contact_margin_s: float = 0.0
+    gate_p1_by_timing: bool = True
+    p1_reference_sensitivity: float = 0.04
     inverse_gamma_bounds: tuple[float, float] = (0.05, 20.0)
     p1_bounds_bar: tuple[float, float] = (0.5, 19.0)
 
@@ -132,24 +140,62 @@ def update_inverse_gamma(inverse_gamma: float, t_start_pred_s: float, t_start_s:
         The new 1/gamma, clipped to ``laws.inverse_gamma_bounds``. If the measured
         contact time is undefined (NaN: no contact detected) 1/gamma is unchanged.
     """
-    if not (math.isfinite(t_start_s) and math.isfinite(t_start_pred_s)):
+    c = contact_timing_error(t_start_pred_s, t_start_s, laws)
+    if not math.isfinite(c):
         return inverse_gamma
-    c = saturated((t_start_pred_s + laws.contact_margin_s - t_start_s) / laws.sigma_s,
-                  laws.dead_band)
     lo, hi = laws.inverse_gamma_bounds
     return float(np.clip(inverse_gamma + laws.rho * c, lo, hi))
 
 
-def update_p1(p1_bar: float, s1: float, laws: LearningLaws) -> float:
+def contact_timing_error(t_start_pred_s: float, t_start_s: float, laws: LearningLaws
+                         ) -> float:
+    """C of the contact-time error of eq. (2) (0 in the dead band, +-1 saturated; NaN if
+    the contact was not detected)."""
+    if not (math.isfinite(t_start_s) and math.isfinite(t_start_pred_s)):
+        return math.nan
+    return saturated((t_start_pred_s + laws.contact_margin_s - t_start_s) / laws.sigma_s,
+                     laws.dead_band)
+
+
+def update_p1(p1_bar: float, s1: float, laws: LearningLaws, timing: float = 0.0,
+              sensitivity_per_bar: float | None = None) -> float:
     """Eq. (3): the next transition pressure p1 from the measured slip s1 at K1*, bar.
+
+    Parameters
+    ----------
+    p1_bar : float
+        Current p1, bar.
+    s1 : float
+        Measured slip at K1*.
+    laws : LearningLaws
+    timing : float
+        C of the same engagement's contact-time error (:func:`contact_timing_error`). The
+        slip at K1* measures p1 only if the piston touched when planned: a piston that hits
+        the plates early under fill pressure drags the slip down whatever p1 is. The step
+        of eq. (3) is therefore scaled by ``1 - |timing|`` (with ``laws.gate_p1_by_timing``):
+        full when the timing is within its dead band, none when its error saturates. NaN
+        (no contact detected) gives no step.
+    sensitivity_per_bar : float, optional
+        How much s1 falls per bar of p1, predicted by the current slip model (see
+        :func:`ilc.controller.LearningController.p1_sensitivity`). With it the step is scaled
+        by ``laws.p1_reference_sensitivity / sensitivity_per_bar`` (clipped to a factor
+        0.25-4): a heavy load, whose slip hardly moves per bar, gets a larger step, a light
+        one a smaller step, so one gain tau suits every load.
 
     Returns p1 unchanged if ``s1`` is NaN; the result is clipped to ``laws.p1_bounds_bar``.
     """
     if not math.isfinite(s1):
         return p1_bar
+    trust = 1.0
+    if laws.gate_p1_by_timing:
+        trust = 0.0 if not math.isfinite(timing) else 1.0 - min(abs(timing), 1.0)
+    scale = 1.0
+    if sensitivity_per_bar is not None and math.isfinite(sensitivity_per_bar) \
+            and sensitivity_per_bar > 0:
+        scale = float(np.clip(laws.p1_reference_sensitivity / sensitivity_per_bar, 0.25, 4.0))
     c = saturated((laws.s1_target - s1) / laws.varsigma, laws.dead_band)
     lo, hi = laws.p1_bounds_bar
-    return float(np.clip(p1_bar + laws.tau_bar * c, lo, hi))
+    return float(np.clip(p1_bar + laws.tau_bar * c * trust * scale, lo, hi))
 
 
 # --------------------------------------------------------------------------------------
@@ -169,7 +215,7 @@ def slip_rate_per_s(t_s: np.ndarray, slip: np.ndarray, window_s: float = 0.01) -
 
 
 def detect_contact(t_s: np.ndarray, speed_in_rad_s: np.ndarray, speed_out_rad_s: np.ndarray,
-                   *, drop: float = 0.03, rise_fraction: float = 0.2, window_s: float = 0.01,
+                   *, drop: float = 0.03, rise_fraction: float = 0.2, window_s: float = 0.02,
                    search_s: float = 0.3) -> float:
     """Contact time from the measured shaft speeds: when the torque transfer commences.
 
@@ -178,16 +224,18 @@ def detect_contact(t_s: np.ndarray, speed_in_rad_s: np.ndarray, speed_out_rad_s:
     steeply. The detector
 
     1. finds the first big slip drop (the slip ``drop`` below its initial value),
-    2. takes the peak slip rate in the 50 ms after it and the drag-phase rate before it (10th
-       percentile over the preceding ``search_s``),
-    3. finds the last time before the peak at which the rate was still below
-       ``rise_fraction`` of the way from the drag rate to the peak,
+    2. takes the peak slip rate in the 50 ms after it and the drag-phase rate before it
+       (median over the preceding ``search_s``, with its noise level),
+    3. finds the first time the rate rises for good above a threshold (``rise_fraction`` of
+       the way from the drag rate to the peak, and at least four noise deviations): its
+       mean over the next 10 ms must stay above the threshold, so encoder noise and
+       single-edge blips at a nearly standing shaft do not count,
     4. and refines it by a straight line through the rate's rise there, extrapolated back
-       to the local drag rate.
+       to the drag rate.
 
-    On the simulated bench (M/T encoders) the error is a few ms whenever the contact
-    transmits torque; a contact at the kiss point that transmits none is, physically,
-    found when the torque does build up.
+    On the simulated bench (M/T encoders) the error is a few ms when the contact transmits
+    torque at once, up to about 10 ms when the torque builds up slowly (heavy load); a
+    contact at the kiss point that transmits no torque is found when the torque builds up.
 
     Parameters
     ----------
@@ -210,9 +258,16 @@ def detect_contact(t_s: np.ndarray, speed_in_rad_s: np.ndarray, speed_out_rad_s:
         Contact time in s, or NaN if the slip never drops by ``drop``.
     """
     t = np.asarray(t_s, dtype=float)
-    s = normalized_slip(speed_in_rad_s, speed_out_rad_s)
-    if t.size != s.size or t.size < 10:
+    w_out = np.array(speed_out_rad_s, dtype=float)
+    if t.size != w_out.size or t.size < 10:
         raise ValueError("t_s and the speeds must have the same length (at least 10 samples)")
+    # an encoder reads 0 until the shaft has turned through two edges: the first reading
+    # is a step from 0 that no torque caused; ramp from rest to it instead
+    moving = np.flatnonzero(np.isfinite(w_out) & (w_out > 0))
+    if moving.size and moving[0] > 0:
+        k0 = int(moving[0])
+        w_out[:k0] = w_out[k0] * (t[:k0] - t[0]) / max(t[k0] - t[0], 1e-12)
+    s = normalized_slip(speed_in_rad_s, w_out)
     good = np.isfinite(s)
     if good.sum() < 10:
         return math.nan
@@ -229,24 +284,23 @@ def detect_contact(t_s: np.ndarray, speed_in_rad_s: np.ndarray, speed_out_rad_s:
     k_peak = k_drop + int(np.argmax(r[k_drop:k_hi]))
     peak = float(r[k_peak])
     k_lo = max(k_drop - int(search_s / dt), 0)
-    pre = r[k_lo:k_drop]
-    base = float(np.percentile(pre, 10)) if pre.size > 5 else 0.0
-    # noise of the rate estimate (robust, from the drag phase): the threshold stays well
-    # above it, so a weak torque rise (heavy load) is not dated by a noise crossing
-    noise = (1.4826 * float(np.median(np.abs(np.diff(pre)))) / math.sqrt(2.0)
-             if pre.size > 5 else 0.0)
+    n_win = max(int(round(window_s / dt)), 2)
+    pre = r[k_lo:max(k_drop - n_win, k_lo + 1)]
+    base = float(np.median(pre)) if pre.size > 5 else 0.0
+    noise = 1.4826 * float(np.median(np.abs(pre - base))) if pre.size > 5 else 0.0
     thr = base + max(rise_fraction * (peak - base), min(4.0 * noise, 0.5 * (peak - base)))
-    under = np.flatnonzero(r[k_lo:k_peak + 1] < thr)
-    k_c = k_lo + (int(under[-1]) + 1 if under.size else 0)
-    n_fit = max(int(round(window_s / dt)), 2)
-    a, b = max(k_c - n_fit, 0), min(k_c + n_fit, k_peak)
+    n_keep = max(int(round(0.01 / dt)), 1)
+    ahead = np.convolve(r, np.ones(n_keep) / n_keep, mode="full")[n_keep - 1:]  # mean of next
+    up = np.flatnonzero((r[k_lo:k_peak + 1] > thr) & (ahead[k_lo:k_peak + 1] > thr))
+    k_c = k_lo + int(up[0]) if up.size else k_peak
+    n_fit = max(int(round(0.01 / dt)), 2)
+    a, b = max(k_c - n_fit // 2, 0), min(k_c + n_fit, k_peak)
     if b - a < 3:
         return float(t[k_c])
     slope, icpt = np.polyfit(t[a:b + 1], r[a:b + 1], 1)
-    local = float(np.median(r[max(k_c - 3 * n_fit, 0):max(k_c - n_fit, 1)]))
     if slope <= 0:
         return float(t[k_c])
-    return float(np.clip((local - icpt) / slope, t[max(k_c - 3 * n_fit, 0)], t[k_c]))
+    return float(np.clip((base - icpt) / slope, t[max(k_c - 2 * n_fit, 0)], t[k_c]))
 
 
 def slip_at(t_s: np.ndarray, slip: np.ndarray, time_s: float, half_window_s: float = 0.005

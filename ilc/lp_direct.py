@@ -17,7 +17,10 @@ block      rows                meaning
 ``S``      k = K1..K-1         slip model; past slips before K1 on the line from 1 at
                                contact (K1-N) to ``s_init`` at K1 (:func:`pre_switch_slip`)
 ``Z``      k = 0..K1-N-1       piston: z(k+1) - a z(k) - (1 - a) gamma v(k) = 0
-``ZD``     1 row               (1d) 2 pi f_z (gamma v(K1-N) - z(K1-N)) <= epsilon
+``ZD``     1 row               (1d) 2 pi f_z (gamma v(K1-N) - z(K1-N)) <= epsilon; with a
+                               pressure-driven piston model also over the approach: the
+                               ``approach_samples`` before K1-N bound p by
+                               (z_final + epsilon / 2 pi f_z) / gamma (column bounds)
 ``DU``     k = 1..K-1          u(k) - u(k-1) - d+(k) + d-(k) = 0
 ``SD``     k = K1+1..K-1       (1i) |s(k) - s(k-1)| <= sdot_max Ts
 ``SDD``    k = K1+1..K-1       (1i) |s(k) - 2 s(k-1) + s(k-2)| <= sddot_max Ts^2, the
@@ -29,11 +32,12 @@ block      rows                meaning
 where v is the predicted pressure p (``LowLevelConfig.piston_input = "pressure"``, the
 default) or the command u (``"command"``). With ``LowLevelConfig.cap_pressure_before_switch``
 (default) the pressures from the contact sample K1-N up to K1 are also bounded by p1 (a
-time-varying (1l)) and may not fall (rows ``PB``: p(k+1) - p(k) >= 0): after contact the
-pressure builds up to p1. The column bounds carry (1e) z(K1-N) = z_final, (1f) p(K1) = p1,
-(1j) 0 <= s <= 1, (1k) the command bounds and (1l) the pressure and position bounds. The
-cost is (1a): 1 on every slip, beta on every d+ and d-, and ``switch_jerk_weight`` on the
-slack of the elastic acceleration row at K1+1.
+time-varying (1l)) and ramp linearly from the contact sample up to p1 (rows ``PB``:
+p(k) - (1 - lam) p(K1-N) = lam p1): after contact the pressure builds up to p1. The column
+bounds carry (1e) z(K1-N) = z_final, (1f) p(K1) = p1, (1j) 0 <= s <= 1, (1k) the command
+bounds and (1l) the pressure and position bounds. The cost is (1a): 1 on every slip, beta
+on every d+ and d-, and ``switch_jerk_weight`` on the slack of the elastic acceleration row
+at K1+1.
 
 The matrix pattern depends only on ``K1``, the configuration and the model orders; its
 values are an affine function of the parameter vector ``theta = [1, f1, b1, f2, b2, fs,
@@ -180,6 +184,10 @@ class LPStructure:
     theta_size: int
     slip_limits_from_switch: bool = False
     """The acceleration row of (1i) at K1 + 1 uses :func:`pre_switch_slip`."""
+    approach_cols: tuple[int, int] = (0, 0)
+    """Pressure columns ``[lo, hi)`` of the approach before contact: (1d) extended, the
+    piston model's speed at most epsilon there, i.e. p <= hold_factor / gamma."""
+    hold_factor: float = 1.0
     p_cap_cols: tuple[int, int] = (0, 0)
     """Columns ``[lo, hi)`` of the pressures capped at p1 before the switch (empty: none)."""
     _integrality: np.ndarray | None = field(default=None, repr=False)
@@ -291,11 +299,13 @@ class LPStructure:
         row0 += ks.size
 
         if cfg.cap_pressure_before_switch:
-            # from contact to the switch the pressure builds up: p(k+1) - p(k) >= 0
-            ks = np.arange(m_c, k1)
-            r = row0 + ks - m_c
-            add(r, cp + ks + 1, 0, 1.0)
-            add(r, cp + ks, 0, -1.0)
+            # from contact to the switch the pressure ramps linearly up to p1:
+            # p(k) - (1 - lam_k) p(K1-N) = lam_k p1, lam_k = (k - (K1-N)) / N (see instance())
+            ks = np.arange(m_c + 1, k1)
+            lam = (ks - m_c) / float(k1 - m_c)
+            r = row0 + ks - (m_c + 1)
+            add(r, cp + ks, 0, 1.0)
+            add(r, np.full(ks.size, cp + m_c), 0, -(1.0 - lam))
             blocks["PB"] = (row0, row0 + ks.size)
             row0 += ks.size
 
@@ -370,9 +380,6 @@ class LPStructure:
         lo, hi = blocks["ZD"]
         row_lower[lo:hi] = -INF
         row_upper[lo:hi] = cfg.epsilon_per_s
-        if "PB" in blocks:
-            lo, hi = blocks["PB"]
-            row_upper[lo:hi] = INF
         lo, hi = blocks["SD"]
         row_lower[lo:hi] = -cfg.sdot_max_per_s * cfg.sample_time_s
         row_upper[lo:hi] = cfg.sdot_max_per_s * cfg.sample_time_s
@@ -404,6 +411,9 @@ class LPStructure:
             offsets={"u": cu, "p": cp, "s": cs, "z": cz, "dp": cdp, "dm": cdm, "sw": csw},
             blocks=blocks,
             p1_col=cp + k1,
+            approach_cols=((cp + max(m_c - int(cfg.approach_samples), nk1), cp + m_c)
+                           if cfg.piston_input == "pressure" else (0, 0)),
+            hold_factor=cfg.z_final + cfg.epsilon_per_s / w,
             slip_limits_from_switch=bool(cfg.slip_limits_from_switch),
             p_cap_cols=(cp + m_c, cp + k1) if cfg.cap_pressure_before_switch else (0, 0),
             theta_size=theta_size,
@@ -458,9 +468,15 @@ class LPStructure:
         col_lower = self.col_lower.copy()
         col_upper = self.col_upper.copy()
         col_lower[self.p1_col] = col_upper[self.p1_col] = data.p1_bar
+        lo, hi = self.approach_cols
+        if hi > lo:  # approach: 2 pi f (gamma p - z) <= eps with z <= z_final
+            col_upper[lo:hi] = np.minimum(col_upper[lo:hi], self.hold_factor / data.gamma)
         lo, hi = self.p_cap_cols
         if hi > lo:  # from contact to the switch the pressure builds up to p1, not beyond
             col_upper[lo:hi] = np.minimum(col_upper[lo:hi], data.p1_bar)
+            lo, hi = self.blocks["PB"]
+            lam = np.arange(1, hi - lo + 1) / float(self.n_contact)
+            row_lower[lo:hi] = row_upper[lo:hi] = lam * data.p1_bar
         return LPInstance(self, values, row_lower, row_upper, col_lower, col_upper)
 
 

@@ -139,12 +139,19 @@ class LowLevelConfig:
         Price of a violation of the slip-acceleration limit across the switch, per unit of
         slip per sample^2 (1e4: violating by the whole limit 0.0012 costs as much as 12
         samples of unit slip).
+    approach_samples : int
+        The piston is slowed before contact (1d) over this many samples before K1-N, not
+        only at K1-N: the model's piston speed stays below epsilon there, so the fill
+        pulse ends before the predicted contact and the piston creeps into the plates at
+        the holding pressure (pressure-driven piston model only; 0: the paper's single
+        sample).
     cap_pressure_before_switch : bool
-        From the contact sample K1-N up to the switch K1 the predicted pressure may not
-        fall and is bounded by p1 (time-varying output bounds (1l)): after contact the
-        pressure builds up to the transition pressure rather than overshooting it or
-        dipping below the kiss point, so the torque in the N samples before K1 is governed
-        by p1, the quantity the learning law (3) adjusts.
+        From the contact sample K1-N up to the switch K1 the predicted pressure ramps
+        linearly from its value at contact to p1 (and stays below p1): after contact the
+        torque builds up gently and the piston completes its stroke, rather than the
+        pressure jumping (any monotone path costs the same in (1a), so the LP would pick
+        an arbitrary vertex), and the torque in the N samples before K1 is governed by p1,
+        the quantity the learning law (3) adjusts.
     beta : float
         Weight of sum |du| in (1a), per command unit.
     sdot_max_per_s : float
@@ -190,6 +197,7 @@ class LowLevelConfig:
     z_final: float = 1.0
     piston_pole_hz: float = 1.0
     piston_input: str = "pressure"
+    approach_samples: int = 1
     cap_pressure_before_switch: bool = True
     slip_limits_from_switch: bool = True
     switch_jerk_weight: float = 1.0e4
@@ -225,7 +233,8 @@ class LowLevelConfig:
         for name in ("epsilon_per_s", "beta"):
             if getattr(self, name) < 0:
                 raise ValueError(f"LowLevelConfig.{name} must be >= 0, got {getattr(self, name)}")
-        for name in ("k2_star", "k1_min", "k1_max", "n_contact", "osqp_max_iter"):
+        for name in ("k2_star", "k1_min", "k1_max", "n_contact", "osqp_max_iter",
+                     "approach_samples"):
             v = getattr(self, name)
             if isinstance(v, bool) or int(v) != v:
                 raise ValueError(f"LowLevelConfig.{name} must be an integer, got {v!r}")
@@ -508,6 +517,7 @@ class CvxpyLP:
         a, w = self.a, self.w
         gz, gd, p1 = param("gz"), param("gd"), param("p1")
         drive = p if cfg.piston_input == "pressure" else u
+        lam = np.arange(1, k1 - m_c) / float(k1 - m_c)  # the ramp from contact to the switch
         ts = cfg.sample_time_s
         cons += [
             u >= cfg.u_lb,
@@ -515,14 +525,19 @@ class CvxpyLP:
             p[nk1:] >= cfg.p_lb_bar,
             p[nk1:] <= cfg.p_ub_bar,
             p[k1] == p1,
-            *([p[m_c:k1] <= p1, cp.diff(p[m_c:k1 + 1]) >= 0]
-              if cfg.cap_pressure_before_switch else []),
+            *([p[m_c:k1] <= p1,
+               p[m_c + 1:k1] == cp.multiply(1.0 - lam, p[m_c]) + lam * p1]
+              if cfg.cap_pressure_before_switch and k1 - m_c > 1 else []),
             s >= 0,
             s <= 1,
             z[0] == 0,
             z[m_c] == cfg.z_final,
             z[1:] == a * z[:-1] + gz * drive[:m_c],
             gd * drive[m_c] - w * z[m_c] <= cfg.epsilon_per_s,
+            *([gd * p[max(m_c - cfg.approach_samples, nk1):m_c]
+               <= w * cfg.z_final + cfg.epsilon_per_s]
+              if cfg.piston_input == "pressure" and m_c > max(m_c - cfg.approach_samples, nk1)
+              else []),
             cp.abs(cp.diff(s)) <= cfg.sdot_max_per_s * ts,
             cp.abs(s[2:] - 2 * s[1:-1] + s[:-2]) <= cfg.sddot_max_per_s2 * ts**2,
         ]

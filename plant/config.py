@@ -121,7 +121,7 @@ class BenchConfig:
     line_volume_m3: float = _p(1.5e-5, "m3", "DES", "Oil volume between valve and feed orifice.")
     line_length_m: float = _p(0.8, "m", "DES", "Length of the drilled feed passages.")
     line_diameter_m: float = _p(
-        5.0e-3, "m", "DES", "Diameter of the feed passages (laminar, Hagen-Poiseuille).")
+        5.5e-3, "m", "DES", "Diameter of the feed passages (laminar, Hagen-Poiseuille).")
     feed_orifice_area_m2: float = _p(
         2.0e-5, "m2", "DES", "Rotary-feed orifice area (turbulent part of the line loss).")
     chamber_dead_volume_m3: float = _p(

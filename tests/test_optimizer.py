@@ -79,7 +79,8 @@ def check_prediction(res, models, gamma, p1, cfg: LowLevelConfig, s_init=0.9, to
     assert res.pressure_bar[k1] == pytest.approx(p1, abs=1e-6)
     if cfg.cap_pressure_before_switch:
         assert np.all(res.pressure_bar[m_c:k1] <= p1 + tol)
-        assert np.all(np.diff(res.pressure_bar[m_c : k1 + 1]) >= -tol)
+        ramp = np.linspace(res.pressure_bar[m_c], p1, k1 - m_c + 1)
+        np.testing.assert_allclose(res.pressure_bar[m_c : k1 + 1], ramp, atol=1e-5)
     # (1l) pressure bounds for k >= nk
     assert np.all(p[fill.nk :] >= cfg.p_lb_bar - tol) and np.all(p <= cfg.p_ub_bar + tol)
     # (1j) and (1i)

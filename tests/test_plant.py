@@ -128,11 +128,12 @@ def test_momentum_balance_of_the_output_shaft(ramp_40):
 
 
 def test_filling_is_slower_in_cold_oil():
-    """A 0.5 A (~6 bar) fill: the laminar feed passage is ~3x more resistive at 40 C."""
+    """A 0.5 A (~6 bar) fill: the laminar feed passage is ~3x more resistive at 40 C (the
+    turbulent rotary feed and the valve's own flow limit do not depend on viscosity)."""
     cmd = np.full(100, 0.5)
     t40 = make_bench(temperature_c=40.0).engage(cmd, 0.01, kind="current").truth.contact_time_s
     t70 = make_bench(temperature_c=70.0).engage(cmd, 0.01, kind="current").truth.contact_time_s
-    assert t40 > 1.4 * t70
+    assert t40 > 1.2 * t70
     # Walther: the oil is about three times thinner at 70 C than at 40 C
     nu40 = kinematic_viscosity_mm2_s(40.0, 46.0, 6.8)
     nu70 = kinematic_viscosity_mm2_s(70.0, 46.0, 6.8)
