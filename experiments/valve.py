@@ -350,7 +350,7 @@ def format_table(results: dict[str, dict[str, dict]]) -> str:
 
 def _bench_config(args: argparse.Namespace) -> BenchConfig:
     base = BenchConfig.from_toml(args.config) if args.config else BenchConfig()
-    return base.replace(temperature_c=args.temperature)
+    return base.replace(temperature_c=args.temperature, inertia_kgm2=args.inertia)
 
 
 def cli_valve(args: argparse.Namespace) -> int:

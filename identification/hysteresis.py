@@ -493,6 +493,11 @@ class ValveCharacterisation:
         Median of ``t(c) - s(c)`` over the main loops between 4 and 16 bar, bar.
     hysteresis_max_bar : float
         Largest ``t(c) - s(c)`` between 4 and 16 bar, bar.
+    kiss_pressure_bar : float
+        Pressure just after the jump of the ascending main loop where the clutch piston
+        lands on the plates (the fill flow stops), bar; NaN where no such jump is seen.
+        Below it the chamber is soft (the piston strokes) and the line pressure droops
+        with the flow.
     current_max_a : float
         Largest current used, A.
     pressure_max_bar : float
@@ -512,6 +517,7 @@ class ValveCharacterisation:
     dead_zone_current_a: float
     hysteresis_width_bar: float
     hysteresis_max_bar: float
+    kiss_pressure_bar: float
     current_max_a: float
     pressure_max_bar: float
     experiment_1: HysteresisExperiment = field(repr=False)
@@ -532,6 +538,7 @@ class ValveCharacterisation:
                     "rms_error_bar": m.rms_error_bar, "max_abs_error_bar": m.max_abs_error_bar}
 
         return {"dead_zone_current_a": self.dead_zone_current_a,
+                "kiss_pressure_bar": self.kiss_pressure_bar,
                 "hysteresis_width_bar": self.hysteresis_width_bar,
                 "hysteresis_max_bar": self.hysteresis_max_bar,
                 "pressure_max_bar": self.pressure_max_bar,
@@ -594,7 +601,7 @@ def characterise_valve(bench: Bench, *, degree: int = 4, rate_a_per_s: float = 0
 
     asc_c, asc_p, des_c, des_p = [], [], [], []
     inner_desc, inner_asc = [], []
-    dead_zone = []
+    dead_zone, kiss = [], []
     for x in (x1, x2):
         for sw in x.sweeps:
             c, p = _sweep_data(x, sw)
@@ -607,6 +614,7 @@ def characterise_valve(bench: Bench, *, degree: int = 4, rate_a_per_s: float = 0
                 above = np.flatnonzero(p > dead_zone_threshold_bar)
                 if above.size:
                     dead_zone.append(float(c[above[0]]))
+                kiss.append(_kiss_pressure(c, p))
             elif sw.direction > 0:
                 inner_asc.append((c, p))
             if main_down:
@@ -629,6 +637,7 @@ def characterise_valve(bench: Bench, *, degree: int = 4, rate_a_per_s: float = 0
         ascending=s, descending=t, factor_maxima=f_max, factor_minima=f_min,
         dead_zone_current_a=float(np.median(dead_zone)) if dead_zone else math.nan,
         hysteresis_width_bar=float(np.median(widths)), hysteresis_max_bar=float(widths.max()),
+        kiss_pressure_bar=float(np.nanmedian(kiss)) if np.isfinite(kiss).any() else math.nan,
         current_max_a=float(top),
         pressure_max_bar=float(max(x1.pressure_smooth_bar.max(), x2.pressure_smooth_bar.max())),
         experiment_1=x1, experiment_2=x2, landing=land, experiment_3=x3)
@@ -636,6 +645,25 @@ def characterise_valve(bench: Bench, *, degree: int = 4, rate_a_per_s: float = 0
              char.dead_zone_current_a, char.hysteresis_width_bar, char.hysteresis_max_bar,
              s.rms_error_bar, t.rms_error_bar)
     return char
+
+
+def _kiss_pressure(c: np.ndarray, p: np.ndarray, dc_a: float = 0.005,
+                   ratio: float = 4.0) -> float:
+    """Pressure after the largest jump over ``dc_a`` of current on a rising main loop.
+
+    NaN unless the jump is ``ratio`` times the median rise over ``dc_a`` (no kiss seen).
+    """
+    order = np.argsort(c, kind="stable")
+    c, p = c[order], p[order]
+    k = np.minimum(np.searchsorted(c, c + dc_a), c.size - 1)
+    dp = p[k] - p
+    ok = (p > 0.5) & (p < p.max() - 1.0)
+    if ok.sum() < 10:
+        return math.nan
+    j = int(np.argmax(np.where(ok, dp, -np.inf)))
+    if not dp[j] > ratio * max(float(np.median(dp[ok])), 1e-6):
+        return math.nan
+    return float(p[k[j]])
 
 
 def _widths(s: MainLoopFit, t: MainLoopFit, lo_bar: float = 4.0, hi_bar: float = 16.0

@@ -301,6 +301,7 @@ class HysteresisFeedforward(_SafeLoop):
                  release_bar: float = RELEASE_BAR, current_max_a: float = CURRENT_MAX_A
                  ) -> None:
         super().__init__(current_max_a)
+
         if step_threshold_bar is not None and not step_threshold_bar > 0:
             raise ValueError(f"step_threshold_bar must be > 0 or None, got "
                              f"{step_threshold_bar!r}")
@@ -436,6 +437,13 @@ class PIDGains:
             raise ValueError("integral_min_a must not exceed integral_max_a")
 
 
+def _dead_zone(e: float, dz: float) -> float:
+    """``e`` shrunk by the dead zone ``dz`` (0 inside it)."""
+    if dz <= 0.0:
+        return e
+    return e - dz if e > dz else (e + dz if e < -dz else 0.0)
+
+
 class PID:
     """Discrete PID with anti-windup, filtered derivative and clamped output.
 
@@ -468,26 +476,28 @@ class PID:
 
     def update(self, reference: float, measured: float, dt: float, offset: float = 0.0, *,
                kp: float | None = None, ki: float | None = None, kd: float | None = None,
-               dead_zone: float | None = None, integrate: bool = True) -> float:
+               dead_zone: float | None = None, p_dead_zone: float | None = None,
+               integrate: bool = True) -> float:
         """One step; ``kp, ki, kd, dead_zone`` override the gains (gain scheduling).
 
-        ``integrate=False`` holds the integral for this step.
+        ``p_dead_zone`` gives the proportional term a dead zone of its own (default: the
+        common one); ``integrate=False`` holds the integral for this step.
         """
         g = self.gains
         kp = g.kp_a_per_bar if kp is None else kp
         ki = g.ki_a_per_bar_s if ki is None else ki
         kd = g.kd_a_s_per_bar if kd is None else kd
         a = g.error_filter_s / (g.error_filter_s + dt)
-        self.error = e = a * self.error + (1.0 - a) * (reference - measured)
+        self.error = a * self.error + (1.0 - a) * (reference - measured)
         dz = g.error_dead_zone_bar if dead_zone is None else dead_zone
-        if dz > 0.0:
-            e = e - dz if e > dz else (e + dz if e < -dz else 0.0)
+        e = _dead_zone(self.error, dz)
+        ep = e if p_dead_zone is None else _dead_zone(self.error, p_dead_zone)
         if self._prev != self._prev:  # first sample: no derivative
             self._prev = measured
         b = g.derivative_filter_s / (g.derivative_filter_s + dt)
         self._d = b * self._d + (1.0 - b) * (measured - self._prev) / dt
         self._prev = measured
-        rest = offset + kp * e - kd * self._d
+        rest = offset + kp * ep - kd * self._d
         u = rest + self.integral
         if abs(e) >= g.integration_band_bar:
             self.integral *= math.exp(-dt / g.leak_s)
@@ -512,8 +522,10 @@ class CompoundConfig:
         Gains while the target moves (``|dp/dt|`` above ``hold_rate_bar_s``): the spool
         slides in stick-slip and a strong feedback would hunt, so only a slow trim.
     move_dead_zone_bar : float
-        Error dead zone while the target moves (the spool slides, it is not sitting at its
-        static friction limit), bar.
+        Dead zone of the proportional term while the target moves, bar: it leaves the
+        stick-slip ripple of a sliding spool alone and only fights larger deviations (a
+        filling clutch pulls the line pressure down while the piston strokes); the slow
+        integral sees the whole error.
     hold_rate_bar_s : float
         Rate of the (filtered) target below which it counts as still, bar/s.
     hold_delay_s : float
@@ -526,20 +538,32 @@ class CompoundConfig:
         already making is not fought or integrated, s.
     step_guard_s : float
         After a target step the integral waits this long (the landing transient), s.
+    fill_margin_bar : float
+        Below ``characterisation.kiss_pressure_bar + fill_margin_bar`` (the clutch fill
+        region: the piston strokes and the line pressure droops with the flow, which
+        the quasi-static tables do not know) the ``fill_*`` gains replace the ``move_*``
+        ones while the target moves, bar.
+    fill_kp_a_per_bar, fill_ki_a_per_bar_s, fill_dead_zone_bar : float
+        Those gains and the dead zone of their proportional term.
     """
 
     hold: PIDGains = PIDGains(kp_a_per_bar=0.02, ki_a_per_bar_s=1.0, error_dead_zone_bar=0.02)
-    move_kp_a_per_bar: float = 0.0
+    move_kp_a_per_bar: float = 0.05
     move_ki_a_per_bar_s: float = 0.05
-    move_dead_zone_bar: float = 0.0
+    move_dead_zone_bar: float = 0.02
     hold_rate_bar_s: float = 0.2
     hold_delay_s: float = 0.05
     rate_filter_s: float = 0.02
     reference_time_constant_s: float = 0.008
     step_guard_s: float = 0.03
+    fill_margin_bar: float = 0.5
+    fill_kp_a_per_bar: float = 0.2
+    fill_ki_a_per_bar_s: float = 1.0
+    fill_dead_zone_bar: float = 0.02
 
 
-PID_ONLY_GAINS = PIDGains(kp_a_per_bar=0.06, ki_a_per_bar_s=5.0, integral_min_a=0.0,
+PID_ONLY_GAINS = PIDGains(kp_a_per_bar=0.06, ki_a_per_bar_s=5.0, error_filter_s=0.002,
+                          integral_min_a=0.0,
                           integral_max_a=CURRENT_MAX_A, integration_band_bar=math.inf)
 """PID alone: without a feed-forward the integral must carry the whole current."""
 
@@ -598,6 +622,8 @@ class CompoundLoop(_SafeLoop):
                                         release_bar=release_bar, current_max_a=current_max_a)
         self.pid = PID(config.hold, current_max_a)
         self.release_bar = float(release_bar)
+        kiss = float(characterisation.kiss_pressure_bar)
+        self.fill_limit_bar = kiss + config.fill_margin_bar if math.isfinite(kiss) else -1.0
         self._reset()
 
     def _reset(self) -> None:
@@ -608,6 +634,7 @@ class CompoundLoop(_SafeLoop):
         self._prev_target = math.nan
         self._since_step = math.inf
         self._still_s = 0.0
+        self._in_fill = False
 
     def _compute(self, target: float, measured: float, dt: float) -> float:
         cfg = self.config
@@ -626,15 +653,24 @@ class CompoundLoop(_SafeLoop):
         if target <= self.release_bar:
             self.pid.reset()
             return 0.0
-        if self.ff.switched:
-            self.pid.integral = 0.0
+        in_fill = target < self.fill_limit_bar
+        if self.ff.switched or in_fill != self._in_fill:
+            self.pid.integral = 0.0  # a trim of one branch and region only
+        self._in_fill = in_fill
         self._since_step += dt
         self._still_s = self._still_s + dt if abs(self._rate) < cfg.hold_rate_bar_s else 0.0
-        if self._still_s >= cfg.hold_delay_s:
-            kp, ki, dz = (cfg.hold.kp_a_per_bar, cfg.hold.ki_a_per_bar_s,
-                          cfg.hold.error_dead_zone_bar)
-        else:
-            kp, ki, dz = cfg.move_kp_a_per_bar, cfg.move_ki_a_per_bar_s, cfg.move_dead_zone_bar
+        kp, ki, dz = (cfg.hold.kp_a_per_bar, cfg.hold.ki_a_per_bar_s,
+                      cfg.hold.error_dead_zone_bar)
+        if self._still_s < cfg.hold_delay_s:
+            if in_fill:
+                kpm, kim, dzm = (cfg.fill_kp_a_per_bar, cfg.fill_ki_a_per_bar_s,
+                                 cfg.fill_dead_zone_bar)
+            else:
+                kpm, kim, dzm = (cfg.move_kp_a_per_bar, cfg.move_ki_a_per_bar_s,
+                                 cfg.move_dead_zone_bar)
+            return self.pid.update(self._ref, measured, dt, offset=ff, kp=kpm, ki=kim,
+                                   dead_zone=0.0, p_dead_zone=dzm,
+                                   integrate=self._since_step > cfg.step_guard_s)
         return self.pid.update(self._ref, measured, dt, offset=ff, kp=kp, ki=ki,
                                dead_zone=dz, integrate=self._since_step > cfg.step_guard_s)
 
@@ -785,10 +821,10 @@ class FuzzyPIDConfig:
 
     base: PIDGains = PID_ONLY_GAINS
     error_full_scale_bar: float = 3.0
-    error_rate_full_scale_bar_s: float = 100.0
+    error_rate_full_scale_bar_s: float = 50.0
     error_rate_filter_s: float = 0.01
     dkp_full_scale_a_per_bar: float = 0.03
-    dki_full_scale_a_per_bar_s: float = 6.0
+    dki_full_scale_a_per_bar_s: float = 2.5
     dkd_full_scale_a_s_per_bar: float = 0.0
     dead_zone_current_a: float = 0.133
 
