@@ -32,6 +32,7 @@ Units: pressure in bar, current in A, time in s. Gains carry their unit in the n
 from __future__ import annotations
 
 import bisect
+import dataclasses
 import logging
 import math
 from dataclasses import dataclass
@@ -513,23 +514,44 @@ class PID:
 class CompoundConfig:
     """Feedback settings of :class:`CompoundLoop` (tuned on the simulated valve).
 
+    Three regimes, each a PID with its own gains (the anti-windup of :class:`PID`):
+
+    * *hold* -- the target has been still for ``hold_delay_s``: the spool is at rest and
+      the feedback corrects where the feed-forward left it;
+    * *move* -- the target moves: the spool slides in stick-slip and a strong feedback
+      would hunt, so a weak proportional term for larger deviations and a slow integral;
+    * *fill* -- the target is below ``characterisation.kiss_pressure_bar +
+      fill_margin_bar``: the clutch piston strokes, the line pressure droops with the
+      fill flow (which the quasi-static tables do not know), and the feedback must act:
+      the fill gains while the target moves; while it holds still, the hold integral and
+      the fill proportional gain on errors beyond ``fill_hold_dead_zone_bar``.
+
     Attributes
     ----------
-    hold : PIDGains
-        PID while the target holds still: the spool is at rest and the feedback corrects
-        where the feed-forward left it.
+    hold_kp_a_per_bar, hold_ki_a_per_bar_s : float
+        Hold gains, A/bar and A/(bar s).
     move_kp_a_per_bar, move_ki_a_per_bar_s : float
-        Gains while the target moves (``|dp/dt|`` above ``hold_rate_bar_s``): the spool
-        slides in stick-slip and a strong feedback would hunt, so only a slow trim.
-    move_dead_zone_bar : float
-        Dead zone of the proportional term while the target moves, bar: it leaves the
-        stick-slip ripple of a sliding spool alone and only fights larger deviations (a
-        filling clutch pulls the line pressure down while the piston strokes); the slow
-        integral sees the whole error.
+        Move gains.
+    fill_kp_a_per_bar, fill_ki_a_per_bar_s : float
+        Fill gains.
+    fill_margin_bar : float
+        Extent of the fill region above the kiss pressure, bar.
+    fill_hold_dead_zone_bar : float
+        Dead zone of the fill proportional term while the target is still, bar.
+    dead_zone_fraction : float
+        Error dead zone as a fraction of the measured hysteresis width (0.02 bar on the
+        nominal valve). At hold it applies to P and I: after it comes to rest the spool
+        sits at its static friction limit, and any nudge of the current makes it slip and
+        jump, so errors within the valve's stick-slip resolution (which grows with its
+        friction, i.e. with the hysteresis) are left alone. While moving it applies to
+        the proportional term only; the slow integral sees the whole error.
+    pid : PIDGains
+        Filters, integral bounds, integration band and leak shared by the regimes (its
+        gains and dead zone are replaced by the ones above).
     hold_rate_bar_s : float
         Rate of the (filtered) target below which it counts as still, bar/s.
     hold_delay_s : float
-        The target must have been still this long before the ``hold`` gains apply, s.
+        The target must have been still this long before the hold gains apply, s.
     rate_filter_s : float
         Time constant of the target-rate filter, s.
     reference_time_constant_s : float
@@ -538,28 +560,31 @@ class CompoundConfig:
         already making is not fought or integrated, s.
     step_guard_s : float
         After a target step the integral waits this long (the landing transient), s.
-    fill_margin_bar : float
-        Below ``characterisation.kiss_pressure_bar + fill_margin_bar`` (the clutch fill
-        region: the piston strokes and the line pressure droops with the flow, which
-        the quasi-static tables do not know) the ``fill_*`` gains replace the ``move_*``
-        ones while the target moves, bar.
-    fill_kp_a_per_bar, fill_ki_a_per_bar_s, fill_dead_zone_bar : float
-        Those gains and the dead zone of their proportional term.
     """
 
-    hold: PIDGains = PIDGains(kp_a_per_bar=0.02, ki_a_per_bar_s=1.0, error_dead_zone_bar=0.02)
+    hold_kp_a_per_bar: float = 0.01
+    hold_ki_a_per_bar_s: float = 2.0
     move_kp_a_per_bar: float = 0.05
     move_ki_a_per_bar_s: float = 0.05
-    move_dead_zone_bar: float = 0.02
+    fill_kp_a_per_bar: float = 0.2
+    fill_ki_a_per_bar_s: float = 1.0
+    fill_margin_bar: float = 0.5
+    fill_hold_dead_zone_bar: float = 0.1
+    dead_zone_fraction: float = 0.055
+    pid: PIDGains = PIDGains()
     hold_rate_bar_s: float = 0.2
     hold_delay_s: float = 0.05
     rate_filter_s: float = 0.02
     reference_time_constant_s: float = 0.008
     step_guard_s: float = 0.03
-    fill_margin_bar: float = 0.5
-    fill_kp_a_per_bar: float = 0.2
-    fill_ki_a_per_bar_s: float = 1.0
-    fill_dead_zone_bar: float = 0.02
+
+    def __post_init__(self) -> None:
+        for f in dataclasses.fields(self):
+            v = getattr(self, f.name)
+            if f.name != "pid" and not (isinstance(v, int | float) and v >= 0
+                                        and math.isfinite(v)):
+                raise ValueError(f"CompoundConfig.{f.name} must be a finite number >= 0, "
+                                 f"got {v!r}")
 
 
 PID_ONLY_GAINS = PIDGains(kp_a_per_bar=0.06, ki_a_per_bar_s=5.0, error_filter_s=0.002,
@@ -594,10 +619,10 @@ class CompoundLoop(_SafeLoop):
 
     The PID acts on the residual ``r - p_measured`` where ``r`` is the target through the
     reference lag of :class:`CompoundConfig`. Its integral is a trim of the branch the
-    feed-forward is on, so it restarts when the feed-forward switches branch (a reversal
-    or a step of the target), and waits ``step_guard_s`` after a step. Gains are
-    scheduled: the ``hold`` PID while the target holds still, a slow integral while it
-    moves.
+    feed-forward is on and of the region (fill or not), so it restarts when the
+    feed-forward switches branch (a reversal or a step of the target) or the target
+    crosses the fill limit, and waits ``step_guard_s`` after a step. Gains are scheduled
+    (hold / move / fill, see :class:`CompoundConfig`).
 
     Parameters
     ----------
@@ -620,10 +645,12 @@ class CompoundLoop(_SafeLoop):
         self.ff = HysteresisFeedforward(characterisation, deadband_bar=deadband_bar,
                                         step_threshold_bar=step_threshold_bar,
                                         release_bar=release_bar, current_max_a=current_max_a)
-        self.pid = PID(config.hold, current_max_a)
+        self.pid = PID(config.pid, current_max_a)
         self.release_bar = float(release_bar)
         kiss = float(characterisation.kiss_pressure_bar)
         self.fill_limit_bar = kiss + config.fill_margin_bar if math.isfinite(kiss) else -1.0
+        width = float(characterisation.hysteresis_width_bar)
+        self.dead_zone_bar = config.dead_zone_fraction * (width if math.isfinite(width) else 0.0)
         self._reset()
 
     def _reset(self) -> None:
@@ -659,20 +686,24 @@ class CompoundLoop(_SafeLoop):
         self._in_fill = in_fill
         self._since_step += dt
         self._still_s = self._still_s + dt if abs(self._rate) < cfg.hold_rate_bar_s else 0.0
-        kp, ki, dz = (cfg.hold.kp_a_per_bar, cfg.hold.ki_a_per_bar_s,
-                      cfg.hold.error_dead_zone_bar)
-        if self._still_s < cfg.hold_delay_s:
-            if in_fill:
-                kpm, kim, dzm = (cfg.fill_kp_a_per_bar, cfg.fill_ki_a_per_bar_s,
-                                 cfg.fill_dead_zone_bar)
-            else:
-                kpm, kim, dzm = (cfg.move_kp_a_per_bar, cfg.move_ki_a_per_bar_s,
-                                 cfg.move_dead_zone_bar)
-            return self.pid.update(self._ref, measured, dt, offset=ff, kp=kpm, ki=kim,
-                                   dead_zone=0.0, p_dead_zone=dzm,
-                                   integrate=self._since_step > cfg.step_guard_s)
+        integrate = self._since_step > cfg.step_guard_s
+        dz = self.dead_zone_bar
+        if self._still_s >= cfg.hold_delay_s:
+            if in_fill:  # still, but the piston may be stroking: big errors get the fill P
+                return self.pid.update(self._ref, measured, dt, offset=ff,
+                                       kp=cfg.fill_kp_a_per_bar, ki=cfg.hold_ki_a_per_bar_s,
+                                       dead_zone=dz, p_dead_zone=cfg.fill_hold_dead_zone_bar,
+                                       integrate=integrate)
+            return self.pid.update(self._ref, measured, dt, offset=ff,
+                                   kp=cfg.hold_kp_a_per_bar, ki=cfg.hold_ki_a_per_bar_s,
+                                   dead_zone=dz, integrate=integrate)
+        if in_fill:
+            kp, ki = cfg.fill_kp_a_per_bar, cfg.fill_ki_a_per_bar_s
+        else:
+            kp, ki = cfg.move_kp_a_per_bar, cfg.move_ki_a_per_bar_s
         return self.pid.update(self._ref, measured, dt, offset=ff, kp=kp, ki=ki,
-                               dead_zone=dz, integrate=self._since_step > cfg.step_guard_s)
+                               dead_zone=0.0, p_dead_zone=dz, integrate=integrate)
+
 
 # --------------------------------------------------------------------------------------
 # fuzzy PID
