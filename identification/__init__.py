@@ -34,3 +34,28 @@ __all__ = [
     "nrmse_fit",
     "split_engagement",
 ]
+
+# Valve hysteresis characterisation (issue 6): experiments 1-3, EOL and Factor tables.
+from .hysteresis import (  # noqa: E402
+    FactorTable,
+    HysteresisExperiment,
+    LandingTable,
+    MainLoopFit,
+    ValveCharacterisation,
+    characterise_valve,
+    run_experiment_1,
+    run_experiment_2,
+    run_experiment_3,
+)
+
+__all__ += [
+    "FactorTable",
+    "HysteresisExperiment",
+    "LandingTable",
+    "MainLoopFit",
+    "ValveCharacterisation",
+    "characterise_valve",
+    "run_experiment_1",
+    "run_experiment_2",
+    "run_experiment_3",
+]
