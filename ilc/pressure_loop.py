@@ -529,7 +529,10 @@ class CompoundConfig:
     Attributes
     ----------
     hold_kp_a_per_bar, hold_ki_a_per_bar_s : float
-        Hold gains, A/bar and A/(bar s).
+        Hold gains, A/bar and A/(bar s). With the spool stuck the line pressure follows a
+        move of it only slowly (it relaxes through the valve's bleed, about 0.1 s), so a
+        faster integral hunts on a long hold (a limit cycle of about +-0.1 bar at 2
+        A/(bar s)).
     move_kp_a_per_bar, move_ki_a_per_bar_s : float
         Move gains.
     fill_kp_a_per_bar, fill_ki_a_per_bar_s : float
@@ -563,12 +566,12 @@ class CompoundConfig:
     """
 
     hold_kp_a_per_bar: float = 0.01
-    hold_ki_a_per_bar_s: float = 2.0
+    hold_ki_a_per_bar_s: float = 0.8
     move_kp_a_per_bar: float = 0.05
     move_ki_a_per_bar_s: float = 0.05
     fill_kp_a_per_bar: float = 0.2
     fill_ki_a_per_bar_s: float = 1.0
-    fill_margin_bar: float = 0.5
+    fill_margin_bar: float = 0.2
     fill_hold_dead_zone_bar: float = 0.1
     dead_zone_fraction: float = 0.055
     pid: PIDGains = PIDGains()
