@@ -183,22 +183,24 @@ class ExtremumMemory:
         if self.trend > 0:
             if p > self.running:
                 self.running = p
-                # erase: passing the previous maximum closes the inner loop
-                while len(st) >= 3 and p >= st[-2]:
-                    del st[-2:]
             elif p < self.running - self.deadband_bar:
-                st.append(self.running)
+                st.append(self.running)  # a maximum
                 self.trend = -1
                 self.running = p
         else:
             if p < self.running:
                 self.running = p
-                while len(st) >= 3 and p <= st[-2]:
-                    del st[-2:]
             elif p > self.running + self.deadband_bar:
-                st.append(self.running)
+                st.append(self.running)  # a minimum
                 self.trend = 1
                 self.running = p
+        # erase: passing the extremum before the last one closes the inner loop they span
+        if self.trend > 0:
+            while len(st) >= 3 and p >= st[-2]:
+                del st[-2:]
+        else:
+            while len(st) >= 3 and p <= st[-2]:
+                del st[-2:]
         if len(st) > self.size:
             del st[1:3]  # forget the oldest inner pair, keep the outermost extremum
         return self.trend
@@ -858,7 +860,7 @@ class FuzzyPIDConfig:
     error_rate_full_scale_bar_s: float = 50.0
     error_rate_filter_s: float = 0.01
     dkp_full_scale_a_per_bar: float = 0.03
-    dki_full_scale_a_per_bar_s: float = 2.5
+    dki_full_scale_a_per_bar_s: float = 6.0
     dkd_full_scale_a_s_per_bar: float = 0.0
     dead_zone_current_a: float = 0.133
 

@@ -1,0 +1,373 @@
+"""Inner pressure loops (ilc.pressure_loop): memory, feed-forward, PID, fuzzy PID, safety."""
+
+import dataclasses
+import logging
+import math
+
+import numpy as np
+import pytest
+
+from experiments.valve import (
+    CONTROLLERS,
+    default_pressure_loop,
+    make_pressure_loop,
+    make_test,
+    run_valve_test,
+    valve_characterisation,
+)
+from identification.hysteresis import LandingTable
+from ilc.pressure_loop import (
+    FUZZY_RULES,
+    FUZZY_SETS,
+    PID,
+    PID_ONLY_GAINS,
+    CompoundLoop,
+    ExtremumMemory,
+    FuzzyPIDConfig,
+    FuzzyPIDLoop,
+    HysteresisFeedforward,
+    PIDGains,
+    PIDLoop,
+    StaticInverseLoop,
+    fuzzy_surface,
+    membership,
+)
+from plant import make_bench
+from plant.interface import PressureLoop
+
+DT = 0.001
+
+
+@pytest.fixture(scope="module")
+def char():
+    """The characterisation of the nominal simulated valve (cached across test files)."""
+    return valve_characterisation()
+
+
+# --------------------------------------------------------------------------------------
+# extremum memory and erasing
+# --------------------------------------------------------------------------------------
+def feed(mem, seq):
+    return [mem.update(p) for p in seq]
+
+
+def test_memory_detects_maxima_and_minima():
+    mem = ExtremumMemory(deadband_bar=0.0)
+    assert mem.trend == 1 and mem.stack == [0.0]           # initialisation: p_x = p_y = 0
+    feed(mem, [1.0, 3.0, 5.0])
+    assert mem.trend == 1 and mem.extremum_bar == 0.0
+    feed(mem, [4.0])                                       # falls: 5 was a maximum
+    assert mem.trend == -1 and mem.stack == [0.0, 5.0]
+    assert mem.maximum_bar == 5.0 and mem.minimum_bar == 0.0
+    feed(mem, [3.0, 2.0, 2.5])                             # rises: 2 was a minimum
+    assert mem.trend == 1 and mem.stack == [0.0, 5.0, 2.0]
+    assert mem.maximum_bar == 5.0 and mem.minimum_bar == 2.0
+    feed(mem, [4.0, 3.5])                                  # a nested inner loop
+    assert mem.stack == [0.0, 5.0, 2.0, 4.0] and mem.trend == -1
+
+
+def test_memory_erases_extrema_an_excursion_passes():
+    mem = ExtremumMemory(deadband_bar=0.0)
+    feed(mem, [5.0, 2.0, 4.0, 3.0, 3.5])                   # [0, 5, 2, 4, 3], rising
+    assert mem.stack == [0.0, 5.0, 2.0, 4.0, 3.0]
+    feed(mem, [4.2])                                       # passes the max 4: loop 4-3 closed
+    assert mem.stack == [0.0, 5.0, 2.0]
+    feed(mem, [6.0])                                       # passes 5: loop 5-2 closed too
+    assert mem.stack == [0.0] and mem.extremum_bar == 0.0  # back on the outer curve
+    feed(mem, [1.0, 1.5])                                  # reversal at 6, then at 1
+    assert mem.stack == [0.0, 6.0, 1.0]
+    feed(mem, [0.5])                                       # falls below the min 1: erased
+    assert mem.stack == [0.0, 6.0] and mem.trend == -1
+
+
+def test_memory_dead_band_ignores_wiggles_and_reset_initialises():
+    mem = ExtremumMemory(deadband_bar=0.05)
+    feed(mem, [2.0, 1.97, 2.01, 1.96, 2.5])                # wiggles within 0.05: no reversal
+    assert mem.stack == [0.0] and mem.trend == 1
+    feed(mem, [2.4])                                       # 0.1 below the running max
+    assert mem.stack == [0.0, 2.5]
+    mem.reset()
+    assert mem.stack == [0.0] and mem.trend == 1
+
+
+def test_memory_is_bounded():
+    mem = ExtremumMemory(deadband_bar=0.0, size=6)
+    seq = [10.0]
+    for k in range(20):                                    # ever narrower inner loops
+        seq += [1.0 + 0.2 * k, 9.0 - 0.2 * k]
+    feed(mem, seq)
+    assert len(mem.stack) <= 6
+    assert mem.stack[0] == 0.0                             # the outermost extremum is kept
+    with pytest.raises(ValueError):
+        ExtremumMemory(size=1)
+
+
+# --------------------------------------------------------------------------------------
+# feed-forward
+# --------------------------------------------------------------------------------------
+def test_feedforward_follows_the_branch_of_the_target_trend(char):
+    ff = HysteresisFeedforward(char, step_threshold_bar=None)
+    ff.reset()
+    up = [ff.step(p, 0.0, DT) for p in np.linspace(0.1, 8.0, 800)]
+    # rising from 0: the ascending main loop
+    assert up[-1] == pytest.approx(float(char.ascending.current(8.0)), abs=1e-3)
+    down = [ff.step(p, 0.0, DT) for p in np.linspace(8.0, 6.0, 400)[1:]]
+    # falling from a maximum 2 bar away: the descending main loop (lower current)
+    assert down[-1] == pytest.approx(float(char.descending.current(6.0)), abs=2e-3)
+    assert float(char.descending.current(6.0)) < float(char.ascending.current(6.0)) - 0.01
+    # right after the reversal the current leaves the ascending loop within ~0.1 bar
+    assert abs(down[10] - float(char.descending.current(7.98))) < 0.01
+    assert ff.step(0.0, 0.0, DT) == 0.0                    # target 0: the valve drains
+
+
+def test_feedforward_step_landing(char):
+    land = LandingTable(sizes_bar=np.array([0.5, 4.0]), f_up=np.array([0.0, 0.0]),
+                        f_down=np.array([1.0, 1.0]), f_up_std=np.zeros(2),
+                        f_down_std=np.zeros(2))
+    c = dataclasses.replace(char, landing=land)
+    ff = HysteresisFeedforward(c)
+    ff.reset()
+    for _ in range(50):
+        u4 = ff.step(4.0, 4.0, DT)                         # 0 -> 4 bar is a step: landing f 0
+    assert ff.f == 0.0 and u4 == pytest.approx(float(char.descending.current(4.0)), abs=1e-3)
+    ff.step(8.0, 4.0, DT)
+    assert ff.stepped and ff.f == 0.0                      # a fast rise ends on the falling loop
+    ff.step(6.0, 4.0, DT)
+    assert ff.f == 1.0                                     # a fast fall ends on the rising loop
+    ff.step(6.001, 4.0, DT)                                # within the dead band: still landed
+    assert ff.f == 1.0 and not ff.stepped
+
+
+def test_feedforward_inverts_the_main_loops_on_a_slow_ramp(char):
+    """Slow ramp 4 -> 10 -> 4 bar at 1 bar/s on the bench, noise on, true pressure."""
+    x = char.experiment_1
+    res = []
+    for sw, fit in ((x.sweeps[0], char.ascending), (x.sweeps[1], char.descending)):
+        c = x.current_smooth_a[sw.start:sw.stop]
+        p = x.pressure_smooth_bar[sw.start:sw.stop]
+        band = (p > 4.0) & (p < 10.0)
+        res.append(p[band] - fit.pressure(c[band]))
+    fit_rms = max(float(np.sqrt(np.mean(r ** 2))) for r in res)
+    fit_max = max(float(np.abs(r).max()) for r in res)
+    up = np.linspace(4.0, 10.0, 6000)
+    target = np.concatenate([np.full(1500, 4.0), up, up[::-1]])
+    errs = {}
+    for name in ("ff", "none"):
+        e = make_bench(pressure_loop=make_pressure_loop(name), seed=2).engage(
+            target, DT, kind="pressure")
+        err = target - e.truth.pressure_bar
+        errs[name] = [err[2100:7500], err[8100:13500]]    # the ramps, past their first 10 %
+    for branch in errs["ff"]:
+        assert np.abs(branch).mean() < 1.5 * fit_rms
+        assert np.abs(branch).max() < fit_max + 0.03      # + the stick-slip ripple
+    for ff_b, none_b in zip(errs["ff"], errs["none"], strict=True):
+        assert np.abs(none_b).mean() > 8 * np.abs(ff_b).mean()
+
+
+# --------------------------------------------------------------------------------------
+# PID
+# --------------------------------------------------------------------------------------
+def test_pid_anti_windup_on_saturation():
+    pid = PID(PID_ONLY_GAINS)
+    for _ in range(2000):                                  # 2 s that the plant cannot follow
+        u = pid.update(10.0, 0.0, DT)
+    assert u == 1.2
+    # conditional integration: the integral stopped (within one step) where the output
+    # saturated, instead of the 2 s x 5 A/(bar s) x 10 bar = 100 A of a plain integrator
+    step = PID_ONLY_GAINS.ki_a_per_bar_s * 10.0 * DT
+    assert pid.integral <= 1.2 - PID_ONLY_GAINS.kp_a_per_bar * 10.0 + 1.5 * step
+    n = 0
+    while pid.update(10.0, 10.5, DT) >= 1.2:               # the pressure now overshoots
+        n += 1
+        assert n < 20, "the output stays saturated: the integral wound up"
+
+
+def test_pid_integration_band_leaks_and_bounds():
+    g = PIDGains(kp_a_per_bar=0.0, ki_a_per_bar_s=10.0, integral_min_a=-0.05,
+                 integral_max_a=0.05, integration_band_bar=0.5, leak_s=0.05)
+    pid = PID(g)
+    for _ in range(1000):
+        pid.update(5.0, 4.8, DT)                           # small error: integrates
+    assert pid.integral == pytest.approx(0.05)             # ... up to its bound
+    for _ in range(300):
+        pid.update(5.0, 2.0, DT)                           # a filling clutch: 3 bar error
+    assert abs(pid.integral) < 0.05 * math.exp(-5)         # leaked away, not wound up
+    with pytest.raises(ValueError):
+        PIDGains(kp_a_per_bar=-1.0)
+
+
+def test_pid_derivative_is_filtered_and_on_the_measurement():
+    pid = PID(PIDGains(kp_a_per_bar=0.0, ki_a_per_bar_s=0.0, kd_a_s_per_bar=0.01,
+                       derivative_filter_s=0.005))
+    u0 = pid.update(5.0, 5.0, DT, offset=0.5)
+    u1 = pid.update(9.0, 5.0, DT, offset=0.5)              # a target step: no kick
+    assert u0 == u1 == 0.5
+    u2 = pid.update(9.0, 5.1, DT, offset=0.5)              # measurement jumps 0.1 bar
+    assert 0.5 - 0.01 * 100 < u2 < 0.5                     # damped by the filter
+
+
+def test_compound_does_not_wind_up_while_the_clutch_fills(char):
+    """Empty clutch, constant 8 bar target: no windup overshoot, no hunting afterwards."""
+    e = make_bench(pressure_loop=make_pressure_loop("compound"), seed=5).engage(
+        np.full(200, 8.0), 0.01, kind="pressure")
+    p = e.truth.pressure_bar
+    k = int(np.searchsorted(e.truth.t, e.truth.contact_time_s))
+    assert np.isfinite(e.truth.contact_time_s)
+    assert p[k:].max() < 8.3                               # after the fill
+    assert np.abs(8.0 - p[1000:]).mean() < 0.02            # settled, seconds later
+    assert p[1000:].max() - p[1000:].min() < 0.08          # no limit cycle
+
+
+# --------------------------------------------------------------------------------------
+# fuzzy PID
+# --------------------------------------------------------------------------------------
+def test_fuzzy_rules_and_surface_are_symmetric_and_zero_at_zero_error():
+    z = FUZZY_SETS.index("Z")
+    for name, table in FUZZY_RULES.items():
+        assert len(table) == 7 and all(len(r) == 7 for r in table), name
+        for i in range(7):
+            for j in range(7):
+                assert table[i][j] == table[6 - i][6 - j], (name, i, j)
+        assert table[z][z] == z
+    s = fuzzy_surface()
+    g = s["grid"]
+    mid = g.size // 2
+    assert g[mid] == 0.0
+    for name in FUZZY_RULES:
+        surf = s[name]
+        np.testing.assert_allclose(surf, surf[::-1, ::-1], atol=1e-9)   # S(-e,-ec) = S(e,ec)
+        assert surf[mid, mid] == pytest.approx(0.0, abs=1e-12)
+        small = np.abs(g) <= 2.0
+        np.testing.assert_allclose(surf[mid, small], 0.0, atol=1e-9)    # e = 0, |ec| small
+        assert np.all(np.abs(surf) <= 6.0)
+    # |e| large: raise kp whatever ec does, ki towards zero (section 3.2.3)
+    assert np.all(s["dkp"][-1, :] > 1.0) and np.all(s["dkp"][0, :] > 1.0)
+    assert np.all(s["dki"][-1, :] < -4.0)
+
+
+def test_hybrid_membership_functions():
+    x = np.linspace(-6, 6, 121)
+    mu = membership(x)
+    assert mu.shape == (121, 7)
+    assert mu[0, 0] == 1.0 and mu[-1, -1] == 1.0           # Z-shape NB at -6, S-shape PB at 6
+    assert np.all((mu >= 0) & (mu <= 1))
+    centres = [-4.0, -2.0, 0.0, 2.0, 4.0]                  # triangles NM..PM
+    for k, c in enumerate(centres, start=1):
+        assert membership(np.array([c]))[0, k] == 1.0
+        assert membership(np.array([c + 1.0]))[0, k] == pytest.approx(0.5)
+    assert np.all(mu.sum(axis=1) > 0.49)                   # the domain is covered
+    assert membership(np.array([50.0]))[0, -1] == 1.0      # inputs beyond +-6 saturate
+
+
+def test_fuzzy_pid_gains_follow_the_surface(char):
+    loop = FuzzyPIDLoop(dataclasses.replace(FuzzyPIDConfig(),
+                                            dead_zone_current_a=char.dead_zone_current_a))
+    loop.reset()
+    loop.step(5.0, 5.0, DT)
+    base = loop.config.base
+    assert loop.gains == pytest.approx((base.kp_a_per_bar, base.ki_a_per_bar_s,
+                                        base.kd_a_s_per_bar))
+    loop.reset()
+    for _ in range(50):
+        loop.step(10.0, 4.0, DT)                           # a large, steady error
+    kp, ki, _ = loop.gains
+    assert kp > base.kp_a_per_bar and ki < 0.2 * base.ki_a_per_bar_s
+    loop.reset()
+    assert loop.step(4.0, 4.0, DT) == pytest.approx(char.dead_zone_current_a, abs=1e-6)
+
+
+# --------------------------------------------------------------------------------------
+# safety: current range, NaN
+# --------------------------------------------------------------------------------------
+def all_loops(char):
+    return [StaticInverseLoop(char), HysteresisFeedforward(char), PIDLoop(),
+            CompoundLoop(char), FuzzyPIDLoop()]
+
+
+def test_loops_never_leave_the_current_range(char):
+    rng = np.random.default_rng(0)
+    for loop in all_loops(char):
+        assert isinstance(loop, PressureLoop)
+        loop.reset()
+        targets = np.concatenate([rng.uniform(-5, 30, 3000), np.full(1500, 20.0),
+                                  np.full(1500, 0.0)])
+        meas = np.concatenate([rng.uniform(-5, 30, 3000), np.zeros(1500), np.full(1500, 25.0)])
+        dts = np.where(rng.random(targets.size) < 0.01, rng.uniform(1e-6, 0.1), DT)
+        out = np.array([loop.step(t, m, d) for t, m, d in zip(targets, meas, dts, strict=True)])
+        assert np.all(np.isfinite(out)), type(loop).__name__
+        assert out.min() >= 0.0 and out.max() <= 1.2, type(loop).__name__
+
+
+def test_nan_measurement_gives_a_logged_hold(char, caplog):
+    for loop in all_loops(char):
+        loop.reset()
+        for _ in range(200):
+            u = loop.step(6.0, 5.9, DT)
+        with caplog.at_level(logging.WARNING, logger="ilc.pressure_loop"):
+            caplog.clear()
+            held = [loop.step(6.0, math.nan, DT) for _ in range(50)]
+            held.append(loop.step(float("inf"), 5.9, DT))
+            held.append(loop.step(6.0, 5.9, math.nan))
+        assert held == [u] * len(held), type(loop).__name__
+        assert any("holding" in r.message for r in caplog.records)
+        assert loop.faults == 52
+        after = loop.step(6.0, 5.9, DT)                    # recovers, state not poisoned
+        assert math.isfinite(after) and abs(after - u) < 0.05
+        with caplog.at_level(logging.WARNING, logger="ilc.pressure_loop"):
+            loop.reset()                                   # the count is reported
+        assert loop.faults == 0
+
+
+def test_sensor_dropout_on_the_bench_holds_the_pressure(char):
+    class Dropout:
+        def __init__(self, loop):
+            self.loop, self.k = loop, 0
+
+        def reset(self):
+            self.loop.reset()
+            self.k = 0
+
+        def step(self, target_bar, measured_bar, dt_s):
+            self.k += 1
+            bad = 1600 <= self.k < 1700                    # 100 ms without a sensor
+            return self.loop.step(target_bar, math.nan if bad else measured_bar, dt_s)
+
+    target = np.full(250, 6.0)
+    e = make_bench(pressure_loop=Dropout(CompoundLoop(char)), seed=1).engage(
+        target, 0.01, kind="pressure")
+    assert np.all(np.isfinite(e.measurement.current_a))
+    assert np.abs(e.truth.pressure_bar[1600:1700] - 6.0).max() < 0.1
+
+
+# --------------------------------------------------------------------------------------
+# the loops the campaign uses, and the valve figures
+# --------------------------------------------------------------------------------------
+def test_make_pressure_loop(char):
+    loops = [make_pressure_loop(n) for n in CONTROLLERS]
+    assert [type(x).__name__ for x in loops] == [
+        "StaticInverseLoop", "HysteresisFeedforward", "PIDLoop", "CompoundLoop",
+        "FuzzyPIDLoop"]
+    assert make_pressure_loop("compound") is not make_pressure_loop("compound")
+    assert valve_characterisation() is char                 # cached per configuration
+    assert isinstance(default_pressure_loop(None), CompoundLoop)
+    with pytest.raises(ValueError, match="unknown pressure loop"):
+        make_pressure_loop("bang-bang")
+
+
+def test_compound_meets_the_valve_targets():
+    """Done-when figures on the nominal valve (seed 0): steady, dynamic, ordering."""
+    res = {t: {c: run_valve_test(t, c)[0]["mean_abs_error_bar"] for c in CONTROLLERS}
+           for t in ("steady", "dynamic")}
+    assert res["steady"]["compound"] <= 0.005
+    assert res["dynamic"]["compound"] <= 0.02
+    for t, r in res.items():
+        assert r["compound"] < r["ff"] < r["none"], t
+        assert r["compound"] < r["pid"] < r["none"], t
+
+
+def test_compound_cuts_the_triangle_hysteresis():
+    spec = make_test("triangle")
+    assert spec.target_bar.max() == pytest.approx(18.0)
+    bare = run_valve_test("triangle", "none")[0]["hysteresis_pct"]
+    comp = run_valve_test("triangle", "compound")[0]["hysteresis_pct"]
+    assert comp <= 0.2 * bare
