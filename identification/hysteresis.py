@@ -493,6 +493,9 @@ class ValveCharacterisation:
         Median of ``t(c) - s(c)`` over the main loops between 4 and 16 bar, bar.
     hysteresis_max_bar : float
         Largest ``t(c) - s(c)`` between 4 and 16 bar, bar.
+    fit_rms_4_16_bar : tuple of float
+        RMS residuals of the ascending and descending fits on their main-loop samples
+        between 4 and 16 bar (above the clutch's fill region), bar.
     kiss_pressure_bar : float
         Pressure just after the jump of the ascending main loop where the clutch piston
         lands on the plates (the fill flow stops), bar; NaN where no such jump is seen.
@@ -517,6 +520,7 @@ class ValveCharacterisation:
     dead_zone_current_a: float
     hysteresis_width_bar: float
     hysteresis_max_bar: float
+    fit_rms_4_16_bar: tuple[float, float]
     kiss_pressure_bar: float
     current_max_a: float
     pressure_max_bar: float
@@ -539,6 +543,8 @@ class ValveCharacterisation:
 
         return {"dead_zone_current_a": self.dead_zone_current_a,
                 "kiss_pressure_bar": self.kiss_pressure_bar,
+                "fit_rms_4_16_bar": {"ascending": self.fit_rms_4_16_bar[0],
+                                     "descending": self.fit_rms_4_16_bar[1]},
                 "hysteresis_width_bar": self.hysteresis_width_bar,
                 "hysteresis_max_bar": self.hysteresis_max_bar,
                 "pressure_max_bar": self.pressure_max_bar,
@@ -628,6 +634,12 @@ def characterise_valve(bench: Bench, *, degree: int = 4, rate_a_per_s: float = 0
     s = fit_main_loop(np.concatenate(asc_c), np.concatenate(asc_p), "ascending", degree)
     t = fit_main_loop(np.concatenate(des_c), np.concatenate(des_p), "descending", degree)
 
+    band_rms = []
+    for fit, cs, ps in ((s, asc_c, asc_p), (t, des_c, des_p)):
+        c_all, p_all = np.concatenate(cs), np.concatenate(ps)
+        band = (p_all > 4.0) & (p_all < 16.0)
+        res = p_all[band] - fit.pressure(c_all[band])
+        band_rms.append(float(np.sqrt(np.mean(res ** 2))) if res.size else math.nan)
     min_width = 0.25 * float(np.median(_widths(s, t)))
     f_max = _factor_rows(inner_desc, "maximum", s, t, distance_step_bar, min_width)
     f_min = _factor_rows(inner_asc, "minimum", s, t, distance_step_bar, min_width)
@@ -637,6 +649,7 @@ def characterise_valve(bench: Bench, *, degree: int = 4, rate_a_per_s: float = 0
         ascending=s, descending=t, factor_maxima=f_max, factor_minima=f_min,
         dead_zone_current_a=float(np.median(dead_zone)) if dead_zone else math.nan,
         hysteresis_width_bar=float(np.median(widths)), hysteresis_max_bar=float(widths.max()),
+        fit_rms_4_16_bar=(band_rms[0], band_rms[1]),
         kiss_pressure_bar=float(np.nanmedian(kiss)) if np.isfinite(kiss).any() else math.nan,
         current_max_a=float(top),
         pressure_max_bar=float(max(x1.pressure_smooth_bar.max(), x2.pressure_smooth_bar.max())),

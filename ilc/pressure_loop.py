@@ -9,12 +9,19 @@ measured_bar, dt_s) -> current_a``).
   initialisation, extremum and trend detection of the target (:class:`ExtremumMemory`),
   memory and erasing of the extrema, and the current from the EOL table and the Factor
   tables with eq. (9), ``h = s f + t (1 - f)``: with ``c1 = s^-1(p)`` and ``c2 = t^-1(p)``
-  the current is ``c = f c1 + (1 - f) c2``.
+  the current is ``c = f c1 + (1 - f) c2``. One extension (``step_threshold_bar``, off
+  with ``None``): the paper's tables describe quasi-static sweeps, but after a fast change
+  of the current the spool of the simulated valve overshoots and comes to rest on the
+  *other* friction edge (a fast rise ends on the descending main loop); a jump of the
+  target is therefore memorised as an overshoot and a return, and ``f`` is the measured
+  landing of such steps (experiment 3 of :mod:`identification.hysteresis`).
 * :class:`StaticInverseLoop` -- no compensation: one nominal static map (the mean of the
   two main-loop inverses), open loop.
-* :class:`PIDLoop` -- PID alone; :class:`CompoundLoop` -- feed-forward + PID (Fig. 10).
-  :class:`PID` has conditional-integration anti-windup, a filtered derivative on the
-  measurement and an output clamped to the current range.
+* :class:`PIDLoop` -- PID alone; :class:`CompoundLoop` -- feed-forward current + PID
+  current (Fig. 10). :class:`PID` has conditional-integration anti-windup (plus a leak
+  beyond an error band and bounds), a filtered derivative on the measurement and an
+  output clamped to the current range. The compound's PID is gain-scheduled for the
+  valve's stick-slip (hold / move / fill region, :class:`CompoundConfig`).
 * :class:`FuzzyPIDLoop` -- the fuzzy PID of the free-fall-hook paper
   (``../shared/papers/free-fall-hook-fuzzy-pid-braking.txt``, section 3.2): e and ec on
   [-6, 6], seven sets with hybrid membership functions, the 49 rules of
