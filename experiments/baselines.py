@@ -1,0 +1,607 @@
+"""Baselines for the learning controller, run through the same bench and metrics.
+
+What a calibration engineer would otherwise use, and the yardstick of what is achievable:
+
+(a) :func:`fixed_feedforward` -- a parametrised fill-pulse + ramp valve-current profile
+    (:class:`FillRampProfile`), tuned once at the nominal operating point (40 C,
+    8.4 kg m2) by the yardstick search and applied unchanged everywhere else.
+(b) :func:`feedforward_pid` -- the same kind of profile as a pressure command (bar),
+    tuned once the same way, tracked by the PID pressure loop
+    (``experiments.valve.make_pressure_loop("pid", ...)``).
+(c) :func:`classical_ilc` -- P-type iterative learning control of the pressure command on
+    a hand-made pressure reference (:data:`ILC_REFERENCE`), tracked through the PID loop.
+(d) :func:`yardstick` -- the best profile found offline by direct search on the simulator
+    itself, per condition, with the TRUE engagement time and jerk
+    (:mod:`experiments.metrics`): minimise the engagement time subject to
+    ``max_abs_jerk <= jerk_limit``.
+
+Every baseline returns a dict with at least ``method``, ``engagement_time_s``,
+``max_abs_jerk``, ``jerk_limit``, ``jerk_ok`` and ``iterations_to_converge`` (None where
+it does not apply). The jerk limit is the campaign's (:func:`campaign_jerk_limit`).
+Everything is deterministic: every engagement runs on a fresh bench with a fixed seed.
+
+The profile family
+------------------
+A plain fill pulse + monotone ramp cannot lock the clutch within the jerk limit on this
+bench: the driveline is rigid, so the output acceleration drops to zero at lock-up and
+the 10 Hz jerk is about 22 rad/s^3 per rad/s^2 of acceleration left at lock-up; the best
+monotone fill + ramp found at 40 C / 8.4 kg m2 (differential evolution, ~2000
+engagements) needs 1.72 s. So the ramp here is followed by a *release* ramp that lowers
+the torque before lock-up (``release_s = 0`` gives the plain fill + ramp back), and the
+command then ramps to its maximum to clamp the locked clutch, as the learning
+controller's command does.
+
+The search
+----------
+Eight parameters (fill level and duration, hold level and duration, ramp peak and
+duration, release level and duration), normalised to [0, 1] within :func:`search_bounds`.
+The objective is ``t_eng + 2 * max(0, jerk / limit - 1)`` (s), ``50 + 10 * final slip``
+where the clutch never synchronises. A coarse grid of :data:`_TEMPLATE_GRID` start
+profiles (plus the given start) is evaluated, then Nelder-Mead (adaptive, a simplex of
+0.1 of the range per parameter, restarted where it stops) runs from the best few, within
+a hard budget of engagements (:data:`DEFAULT_BUDGET`, ~5 ms each for a current command,
+~20 ms for a pressure command through the loop). The result is the best *feasible*
+profile seen (jerk within the limit). It is a local search: different budgets or starts
+find optima that differ by several percent, so treat the yardstick as "achievable", not
+as a proven lower bound.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import itertools
+import logging
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from scipy import optimize, signal
+
+from experiments.metrics import engagement_time_s, max_abs_jerk
+from plant import BenchConfig, make_bench
+from plant.interface import Engagement, PressureLoop
+
+log = logging.getLogger("clutch_ilc")
+
+COMMAND_SAMPLE_TIME_S = 0.01
+"""Sample time of every baseline command, s (the learning controller's)."""
+
+PRESSURE_COMMAND_MAX_BAR = 12.0
+"""Largest pressure command of the pressure baselines, bar (the learning controller's bound
+for a pressure command, ``ilc.controller.pressure_controller_config``)."""
+
+DEFAULT_BUDGET = 800
+"""Engagements per yardstick search (~4-6 s for a current command)."""
+
+DEFAULT_ILC_ITERATIONS = 10
+"""Learning iterations of the classical ILC (after the engagement with the reference)."""
+
+METHODS = ("fixed_ff", "ff_pid", "classical_ilc", "yardstick")
+"""Baseline names, in the order (a)-(d) of the issue."""
+
+NOMINAL = {"temperature_c": 40.0, "inertia_kgm2": 8.4}
+"""The operating point the fixed feed-forward profiles are tuned at."""
+
+SEARCH_FIELDS = ("fill_level", "fill_s", "hold_level", "hold_s", "peak_level", "ramp_s",
+                 "release_level", "release_s")
+"""The profile parameters the search varies (the clamp is fixed)."""
+
+
+# --------------------------------------------------------------------------------------
+# the profile
+# --------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class FillRampProfile:
+    """Fill pulse, hold, ramp, release ramp, then a ramp to full command (clamp).
+
+    Levels are in command units: A for ``kind="current"``, bar for ``kind="pressure"``;
+    durations in s. Segments, in order: ``fill_level`` for ``fill_s``; ``hold_level`` for
+    ``hold_s``; a linear ramp from ``hold_level`` to ``peak_level`` over ``ramp_s``; a
+    linear ramp to ``release_level`` over ``release_s``; a linear ramp to
+    ``clamp_level`` over ``clamp_ramp_s``, held for ``clamp_hold_s``.
+    """
+
+    fill_level: float
+    fill_s: float
+    hold_level: float
+    hold_s: float
+    peak_level: float
+    ramp_s: float
+    release_level: float
+    release_s: float
+    clamp_level: float
+    kind: str = "current"
+    clamp_ramp_s: float = 0.1
+    clamp_hold_s: float = 0.8
+
+    def __post_init__(self) -> None:
+        if self.kind not in ("current", "pressure"):
+            raise ValueError(f"kind must be 'current' or 'pressure', got {self.kind!r}")
+        for f in dataclasses.fields(self):
+            if f.name == "kind":
+                continue
+            v = getattr(self, f.name)
+            if not isinstance(v, int | float) or not math.isfinite(v) or v < 0:
+                raise ValueError(f"{f.name} must be a finite number >= 0, got {v!r}")
+            object.__setattr__(self, f.name, float(v))
+
+    def command(self, sample_time_s: float = COMMAND_SAMPLE_TIME_S) -> np.ndarray:
+        """The profile sampled at ``sample_time_s`` (command units, one value per sample)."""
+        segments = ((self.fill_level, self.fill_level, self.fill_s),
+                    (self.hold_level, self.hold_level, self.hold_s),
+                    (self.hold_level, self.peak_level, self.ramp_s),
+                    (self.peak_level, self.release_level, self.release_s),
+                    (self.release_level, self.clamp_level, self.clamp_ramp_s),
+                    (self.clamp_level, self.clamp_level, self.clamp_hold_s))
+        parts = []
+        for a, b, d in segments:
+            n = int(round(d / sample_time_s))
+            parts.append(np.full(n, a) if a == b else np.linspace(a, b, n))
+        return np.concatenate(parts)
+
+    def window(self, sample_time_s: float = COMMAND_SAMPLE_TIME_S) -> tuple[int, int]:
+        """Sample indices ``[start, stop)`` from the end of the fill pulse to the clamp."""
+        def n(d: float) -> int:
+            return int(round(d / sample_time_s))
+        start = n(self.fill_s)
+        return start, start + n(self.hold_s) + n(self.ramp_s) + n(self.release_s)
+
+    def vector(self) -> np.ndarray:
+        """The searched parameters (:data:`SEARCH_FIELDS`) as an array."""
+        return np.array([getattr(self, k) for k in SEARCH_FIELDS])
+
+    def with_vector(self, x: np.ndarray) -> FillRampProfile:
+        """A copy with the searched parameters replaced by ``x``."""
+        return dataclasses.replace(self, **{k: float(v) for k, v in zip(SEARCH_FIELDS, x,
+                                                                          strict=True)})
+
+    def to_dict(self) -> dict[str, Any]:
+        """All fields as a plain dict (JSON-friendly)."""
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> FillRampProfile:
+        """Inverse of :meth:`to_dict`; unknown keys raise ``ValueError``."""
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(d) - names)
+        if unknown:
+            raise ValueError(f"unknown profile field(s): {', '.join(unknown)}")
+        return cls(**d)
+
+
+def command_max(kind: str, config: BenchConfig | None = None) -> float:
+    """Upper bound of a baseline command: the valve's current range (A) or 12 bar."""
+    if kind == "current":
+        return (config or BenchConfig()).valve_current_max_a
+    return PRESSURE_COMMAND_MAX_BAR
+
+
+def search_bounds(kind: str, config: BenchConfig | None = None
+                  ) -> tuple[np.ndarray, np.ndarray]:
+    """Lower and upper bounds of :data:`SEARCH_FIELDS`, command units and s."""
+    top = command_max(kind, config)
+    floor = 0.15 if kind == "current" else 0.0  # just above the valve's 133 mA dead zone
+    lo = np.array([0.4 * top, 0.0, floor, 0.0, floor, 0.02, floor, 0.0])
+    hi = np.array([top, 0.3, top, 0.6, top, 1.0, top, 1.0])
+    return lo, hi
+
+
+# levels as fractions of the command maximum, durations in s:
+# hold level, hold duration, ramp peak, release level, release duration
+_TEMPLATE_GRID = {
+    "current": ((0.25, 0.375), (0.03, 0.19), (0.54, 0.75, 1.0), (0.21, 0.375), (0.4, 0.7)),
+    "pressure": ((0.29, 0.42), (0.03, 0.19), (0.6, 0.8, 1.0), (0.27, 0.42), (0.4, 0.7)),
+}
+"""Coarse grid of search start profiles (fill at full command for 0.1 s, ramp 0.3 s)."""
+
+
+def template_profiles(kind: str, config: BenchConfig | None = None) -> list[FillRampProfile]:
+    """The coarse grid of start profiles of the search (48 profiles)."""
+    top = command_max(kind, config)
+    out = []
+    for hl, hs, pk, rl, rs in itertools.product(*_TEMPLATE_GRID[kind]):
+        out.append(FillRampProfile(fill_level=top, fill_s=0.1, hold_level=hl * top, hold_s=hs,
+                                   peak_level=pk * top, ramp_s=0.3, release_level=rl * top,
+                                   release_s=rs, clamp_level=top, kind=kind))
+    return out
+
+
+# --------------------------------------------------------------------------------------
+# evaluation
+# --------------------------------------------------------------------------------------
+def campaign_jerk_limit(config: BenchConfig, inner_loop: str | None = None) -> float:
+    """The learning campaign's jerk limit for this plant, rad/s^3.
+
+    ``jerk_limit_rad_s3`` of the default controller for ``inner_loop`` (the campaign's
+    default when None) at the plant's input speed.
+    """
+    from experiments.campaign import default_controller_config, jerk_limit_rad_s3
+    from ilc.controller import LearningController
+
+    loop = inner_loop if inner_loop is not None else default_inner_loop()
+    ctl = LearningController(default_controller_config(loop))
+    return jerk_limit_rad_s3(ctl, config.input_speed_rad_s)
+
+
+def default_inner_loop() -> str:
+    """The campaign's default inner loop (``experiments.campaign.DEFAULT_INNER_LOOP``)."""
+    from experiments import campaign
+
+    return getattr(campaign, "DEFAULT_INNER_LOOP", "none")
+
+
+def engage(command: np.ndarray, config: BenchConfig, *, kind: str = "current",
+           pressure_loop: PressureLoop | None = None, seed: int = 0) -> Engagement:
+    """One engagement on a fresh bench (so the same arguments give the same traces)."""
+    bench = make_bench(config, seed=seed, pressure_loop=pressure_loop)
+    return bench.engage(command, COMMAND_SAMPLE_TIME_S, kind=kind)
+
+
+def _metrics(e: Engagement) -> tuple[float, float]:
+    return engagement_time_s(e), max_abs_jerk(e)
+
+
+def _row(method: str, t_eng: float, jerk: float, limit: float, **extra) -> dict[str, Any]:
+    ok = math.isfinite(t_eng) and (not math.isfinite(jerk) or jerk <= limit)
+    row = {"method": method, "engagement_time_s": t_eng, "max_abs_jerk": jerk,
+           "jerk_limit": limit, "jerk_ok": bool(ok), "iterations_to_converge": None}
+    row.update(extra)
+    return row
+
+
+def objective(t_eng: float, jerk: float, limit: float, final_slip: float = 1.0) -> float:
+    """The search objective, s: engagement time plus the jerk penalty (see module doc)."""
+    if not math.isfinite(t_eng):
+        return 50.0 + 10.0 * (final_slip if math.isfinite(final_slip) else 1.0)
+    excess = max(0.0, jerk / limit - 1.0) if math.isfinite(jerk) else 0.0
+    return t_eng + 2.0 * excess
+
+
+# --------------------------------------------------------------------------------------
+# (d) the yardstick
+# --------------------------------------------------------------------------------------
+class _BudgetExhausted(Exception):
+    pass
+
+
+def yardstick(config: BenchConfig, *, kind: str = "current", budget: int = DEFAULT_BUDGET,
+              start: FillRampProfile | None = None, jerk_limit: float | None = None,
+              seed: int = 0, starts: int = 2, templates: bool = True,
+              pressure_loop: str = "pid") -> dict[str, Any]:
+    """(d) The best profile found by direct search on the simulator, with true metrics.
+
+    Parameters
+    ----------
+    config : BenchConfig
+        The plant (operating point included).
+    kind : {"current", "pressure"}
+        Current profile (A, straight to the valve) or pressure profile (bar, through the
+        ``pressure_loop`` inner loop).
+    budget : int
+        Hard limit on simulated engagements (objective evaluations).
+    start : FillRampProfile, optional
+        A start profile, evaluated first and considered with the template grid.
+    jerk_limit : float, optional
+        rad/s^3; default :func:`campaign_jerk_limit`.
+    seed : int
+        Sensor-noise seed of the bench (every evaluation uses a fresh bench with it).
+    starts : int
+        Nelder-Mead runs from the best ``starts`` start profiles.
+    templates : bool
+        Include the coarse grid of :func:`template_profiles` among the start profiles.
+    pressure_loop : str
+        Inner loop for ``kind="pressure"`` (``experiments.valve.make_pressure_loop``).
+
+    Returns
+    -------
+    dict
+        The common baseline keys, plus ``profile`` (the best feasible one, or the best
+        penalised one when none is feasible: ``feasible`` False), ``objective``,
+        ``start_objective`` (of ``start``, NaN without one), ``evaluations``, ``wall_s``.
+    """
+    if budget < 1:
+        raise ValueError(f"budget must be >= 1, got {budget}")
+    t0 = time.perf_counter()
+    limit = campaign_jerk_limit(config) if jerk_limit is None else float(jerk_limit)
+    loop = None
+    if kind == "pressure":
+        from experiments.valve import make_pressure_loop
+
+        loop = make_pressure_loop(pressure_loop, config, seed=seed)
+    lo, hi = search_bounds(kind, config)
+    base = start if start is not None else template_profiles(kind, config)[0]
+    if base.kind != kind:
+        raise ValueError(f"start profile is a {base.kind} profile, the search is {kind}")
+    state = {"n": 0, "best": None, "best_pen": None}
+
+    def evaluate(z: np.ndarray) -> float:
+        if state["n"] >= budget:
+            raise _BudgetExhausted
+        zc = np.clip(z, 0.0, 1.0)
+        prof = base.with_vector(lo + (hi - lo) * zc)
+        state["n"] += 1
+        e = engage(prof.command(), config, kind=kind, pressure_loop=loop, seed=seed)
+        t_eng, jerk = _metrics(e)
+        f = objective(t_eng, jerk, limit, float(e.truth.slip[-1]))
+        rec = (f, t_eng, jerk, prof)
+        if math.isfinite(t_eng) and (not math.isfinite(jerk) or jerk <= limit):
+            if state["best"] is None or t_eng < state["best"][1]:
+                state["best"] = rec
+        if state["best_pen"] is None or f < state["best_pen"][0]:
+            state["best_pen"] = rec
+        return f + float(np.sum(np.abs(z - zc)))  # out of the box: pushed back
+
+    def to_z(p: FillRampProfile) -> np.ndarray:
+        return np.clip((p.vector() - lo) / (hi - lo), 0.0, 1.0)
+
+    cands = ([start] if start is not None else []) + (
+        template_profiles(kind, config) if templates else [])
+    if not cands:
+        cands = [base]
+    start_obj = math.nan
+    scored = []
+    try:
+        for i, p in enumerate(cands):
+            z = to_z(p)
+            f = evaluate(z)
+            if i == 0 and start is not None:
+                start_obj = f
+            scored.append((f, i, z))
+        scored.sort(key=lambda s: (s[0], s[1]))
+        picks = [s[2] for s in scored[:max(starts, 1)]]
+        remaining = budget - state["n"]
+        for k, z in enumerate(picks):
+            stop = state["n"] + remaining // len(picks) if k < len(picks) - 1 else budget
+            _nelder_mead(evaluate, z, lambda stop=stop: stop - state["n"])
+    except _BudgetExhausted:
+        pass
+    best = state["best"] or state["best_pen"]
+    f, t_eng, jerk, prof = best
+    log.info("yardstick (%s): %.3f s, jerk %.0f (limit %.0f) after %d engagements",
+             kind, t_eng, jerk, limit, state["n"])
+    return _row("yardstick", t_eng, jerk, limit, profile=prof, objective=f,
+                start_objective=start_obj, evaluations=state["n"],
+                feasible=state["best"] is not None, wall_s=time.perf_counter() - t0)
+
+
+def _nelder_mead(fun: Callable[[np.ndarray], float], z0: np.ndarray,
+                 left: Callable[[], int], step: float = 0.1) -> np.ndarray:
+    """Nelder-Mead from ``z0`` with a ``step``-sized simplex, restarted where it stops."""
+    z = np.asarray(z0, dtype=float)
+    while left() > z.size + 1:
+        eye = np.eye(z.size)
+        simplex = np.vstack([z] + [z + step * eye[k] * (1.0 if z[k] < 0.5 else -1.0)
+                                   for k in range(z.size)])
+        r = optimize.minimize(fun, z, method="Nelder-Mead",
+                              options={"maxfev": left(), "adaptive": True, "xatol": 1e-4,
+                                       "fatol": 1e-5, "initial_simplex": simplex})
+        if np.allclose(r.x, z, atol=1e-4):
+            break
+        z = r.x
+    return z
+
+
+# --------------------------------------------------------------------------------------
+# (a), (b): the fixed feed-forward profiles, tuned once
+# --------------------------------------------------------------------------------------
+_TUNED: dict[tuple, FillRampProfile] = {}
+"""Module-level cache of :func:`tune_feedforward` (kind, budget, seed, nominal plant)."""
+
+
+def nominal_config(base: BenchConfig | None = None) -> BenchConfig:
+    """The nominal plant the fixed feed-forward is tuned on: 40 C, 8.4 kg m2."""
+    return (base or BenchConfig()).replace(**NOMINAL)
+
+
+def tune_feedforward(kind: str = "current", *, budget: int = DEFAULT_BUDGET, seed: int = 0,
+                     base: BenchConfig | None = None, jerk_limit: float | None = None
+                     ) -> FillRampProfile:
+    """The fixed feed-forward profile: the yardstick search at 40 C / 8.4 kg m2 (cached).
+
+    ``kind="current"`` for baseline (a), ``kind="pressure"`` (through the PID loop) for
+    (b). The result is cached per (kind, budget, seed, nominal plant) in this process;
+    :func:`experiments.sweep.run_sweep` also keeps it on disk.
+    """
+    cfg = nominal_config(base)
+    key = (kind, int(budget), int(seed), cfg, jerk_limit)
+    if key not in _TUNED:
+        res = yardstick(cfg, kind=kind, budget=budget, seed=seed, jerk_limit=jerk_limit)
+        _TUNED[key] = res["profile"]
+    return _TUNED[key]
+
+
+def fixed_feedforward(config: BenchConfig, profile: FillRampProfile, *, seed: int = 0,
+                      jerk_limit: float | None = None) -> dict[str, Any]:
+    """(a) The tuned current profile applied unchanged: one engagement, its metrics."""
+    if profile.kind != "current":
+        raise ValueError("fixed_feedforward needs a current profile")
+    limit = campaign_jerk_limit(config) if jerk_limit is None else float(jerk_limit)
+    t0 = time.perf_counter()
+    t_eng, jerk = _metrics(engage(profile.command(), config, seed=seed))
+    return _row("fixed_ff", t_eng, jerk, limit, profile=profile, evaluations=1,
+                wall_s=time.perf_counter() - t0)
+
+
+def feedforward_pid(config: BenchConfig, profile: FillRampProfile, *, seed: int = 0,
+                    jerk_limit: float | None = None, loop: str = "pid") -> dict[str, Any]:
+    """(b) The tuned pressure profile, unchanged, tracked by the PID pressure loop."""
+    if profile.kind != "pressure":
+        raise ValueError("feedforward_pid needs a pressure profile")
+    from experiments.valve import make_pressure_loop
+
+    limit = campaign_jerk_limit(config) if jerk_limit is None else float(jerk_limit)
+    t0 = time.perf_counter()
+    pl = make_pressure_loop(loop, config, seed=seed)
+    e = engage(profile.command(), config, kind="pressure", pressure_loop=pl, seed=seed)
+    t_eng, jerk = _metrics(e)
+    return _row("ff_pid", t_eng, jerk, limit, profile=profile, evaluations=1,
+                wall_s=time.perf_counter() - t0)
+
+
+# --------------------------------------------------------------------------------------
+# (c) classical ILC on a hand-made pressure reference
+# --------------------------------------------------------------------------------------
+ILC_REFERENCE = FillRampProfile(
+    fill_level=12.0, fill_s=0.08, hold_level=3.5, hold_s=0.10, peak_level=9.0, ramp_s=0.30,
+    release_level=3.8, release_s=0.40, clamp_level=12.0, kind="pressure")
+"""The hand-made pressure reference of the classical ILC, bar and s.
+
+Drawn by hand for 40 C / 8.4 kg m2 (a handful of trials, the way one would from the true
+pressure of a good engagement): a 0.08 s fill pulse at 12 bar, 0.1 s at 3.5 bar (just
+above the 3 bar kiss point), a ramp to 9 bar over 0.3 s, a release ramp to 3.8 bar over
+0.4 s, then the clamp. Tracked after learning it gives about 0.89 s at ~440 rad/s^3 there.
+It is not changed with the operating point.
+"""
+
+ILC_WINDOW_DELAY_S = 0.05
+"""The learning window starts this long after the fill pulse, s: the line pressure falls
+from the fill at the valve's flow limit, an error the command cannot remove."""
+ILC_GAIN = 0.5
+"""Learning gain of the P-type update (bar per bar of error)."""
+ILC_LEAD_S = 0.01
+"""Lead of the error in the update, s (the loop's and the line's delay)."""
+ILC_Q_CUTOFF_HZ = 15.0
+"""Cutoff of the zero-phase Q filter on the error (2nd-order Butterworth), Hz."""
+ILC_TOL = 0.02
+"""Relative tolerance of the ILC's convergence criterion (DESIGN.md's 2 %)."""
+ILC_RMS_FLOOR_BAR = 0.02
+"""Absolute slack of the tracking-error part of the criterion (sensor noise level), bar."""
+
+
+def _block_mean(x: np.ndarray, factor: int, n: int) -> np.ndarray:
+    m = min(x.size // factor, n)
+    out = np.full(n, x[m * factor - 1] if m else 0.0)
+    out[:m] = x[:m * factor].reshape(m, factor).mean(axis=1)
+    return out
+
+
+def ilc_converged_iteration(rows: list[dict], *, require_jerk: bool = True,
+                            tol: float = ILC_TOL) -> int | None:
+    """First iteration from which every later row stays settled (DESIGN.md-like).
+
+    Engagement time within ``tol`` of the last row's, RMS tracking error within ``tol``
+    of the last (or :data:`ILC_RMS_FLOOR_BAR`), and (``require_jerk``) the jerk within
+    its limit; None where there is none.
+    """
+    if not rows:
+        return None
+    last = rows[-1]
+    first = None
+    for r in reversed(rows):
+        a, b = r["engagement_time_s"], last["engagement_time_s"]
+        ok = math.isfinite(a) and math.isfinite(b) and abs(a - b) <= tol * abs(b)
+        ok = ok and abs(r["rms_error_bar"] - last["rms_error_bar"]) <= max(
+            tol * last["rms_error_bar"], ILC_RMS_FLOOR_BAR)
+        if require_jerk:
+            ok = ok and math.isfinite(r["max_abs_jerk"]) and r["max_abs_jerk"] <= r["jerk_limit"]
+        if not ok:
+            break
+        first = int(r["iteration"])
+    return first
+
+
+def classical_ilc(config: BenchConfig, *, iterations: int = DEFAULT_ILC_ITERATIONS,
+                  reference: FillRampProfile = ILC_REFERENCE, gain: float = ILC_GAIN,
+                  lead_s: float = ILC_LEAD_S, window_delay_s: float = ILC_WINDOW_DELAY_S,
+                  loop: str = "pid", seed: int = 0,
+                  jerk_limit: float | None = None) -> dict[str, Any]:
+    """(c) P-type ILC of the pressure command on a fixed pressure reference.
+
+    Iteration 0 sends the reference itself; after every engagement the command inside
+    the learning window (from ``window_delay_s`` after the fill pulse to the clamp: the
+    fill is flow limited and cannot be tracked, the clamp needs none) is updated as
+    ``u += gain * Q(r - p_measured)(t + lead_s)``, with the measured pressure averaged
+    over each command sample and Q a zero-phase low pass (:data:`ILC_Q_CUTOFF_HZ`), and
+    clipped to 0..12 bar. Only measured signals are used for learning; the metrics are
+    the true ones. The bench keeps one noise generator over the iterations (seed
+    ``seed``), as in a campaign.
+
+    Returns
+    -------
+    dict
+        The common baseline keys for the last iteration, ``iterations_to_converge``
+        (:func:`ilc_converged_iteration` with the jerk condition), ``settled_iteration``
+        (without it), ``rows`` (per iteration: ``iteration``, ``engagement_time_s``,
+        ``max_abs_jerk``, ``jerk_limit``, ``rms_error_bar``), ``evaluations``, ``wall_s``.
+    """
+    if iterations < 0:
+        raise ValueError(f"iterations must be >= 0, got {iterations}")
+    if reference.kind != "pressure":
+        raise ValueError("classical_ilc needs a pressure reference")
+    from experiments.valve import make_pressure_loop
+
+    t0 = time.perf_counter()
+    limit = campaign_jerk_limit(config) if jerk_limit is None else float(jerk_limit)
+    ts = COMMAND_SAMPLE_TIME_S
+    r = reference.command(ts)
+    u = r.copy()
+    a, b = reference.window(ts)
+    a = min(a + int(round(window_delay_s / ts)), b)
+    lead = int(round(lead_s / ts))
+    bq, aq = signal.butter(2, ILC_Q_CUTOFF_HZ, fs=1.0 / ts)
+    bench = make_bench(config, seed=seed, pressure_loop=make_pressure_loop(loop, config,
+                                                                            seed=seed))
+    rows = []
+    for i in range(iterations + 1):
+        e = bench.engage(u, ts, kind="pressure")
+        t_eng, jerk = _metrics(e)
+        m = e.measurement
+        factor = int(round(ts / m.sample_time_s))
+        p = _block_mean(np.asarray(m.pressure_bar), factor, r.size)
+        err = r - p
+        rms = float(np.sqrt(np.mean(err[a:b] ** 2))) if b > a else 0.0
+        rows.append({"iteration": i, "engagement_time_s": t_eng, "max_abs_jerk": jerk,
+                     "jerk_limit": limit, "rms_error_bar": rms})
+        if i == iterations:
+            break
+        ef = signal.filtfilt(bq, aq, err, padlen=min(3 * max(len(aq), len(bq)), err.size - 1))
+        shifted = np.concatenate([ef[lead:], np.full(lead, ef[-1])]) if lead else ef
+        u[a:b] = np.clip(u[a:b] + gain * shifted[a:b], 0.0, PRESSURE_COMMAND_MAX_BAR)
+    last = rows[-1]
+    out = _row("classical_ilc", last["engagement_time_s"], last["max_abs_jerk"], limit,
+               rows=rows, evaluations=len(rows), wall_s=time.perf_counter() - t0,
+               settled_iteration=ilc_converged_iteration(rows, require_jerk=False),
+               rms_error_bar=last["rms_error_bar"])
+    out["iterations_to_converge"] = ilc_converged_iteration(rows)
+    return out
+
+
+# --------------------------------------------------------------------------------------
+# all four for one plant
+# --------------------------------------------------------------------------------------
+def run_baselines(config: BenchConfig, tuned: dict[str, FillRampProfile], *, seed: int = 0,
+                  budget: int = DEFAULT_BUDGET, ilc_iterations: int = DEFAULT_ILC_ITERATIONS,
+                  jerk_limit: float | None = None, methods: tuple[str, ...] = METHODS
+                  ) -> list[dict[str, Any]]:
+    """(a)-(d) on one plant; ``tuned`` holds the ``"current"`` and ``"pressure"`` profiles.
+
+    The yardstick starts from the tuned current profile (and the template grid). A method
+    that raises gives a row with ``status`` "failed" and the error; the others still run.
+    """
+    limit = campaign_jerk_limit(config) if jerk_limit is None else float(jerk_limit)
+    calls: dict[str, Callable[[], dict]] = {
+        "fixed_ff": lambda: fixed_feedforward(config, tuned["current"], seed=seed,
+                                              jerk_limit=limit),
+        "ff_pid": lambda: feedforward_pid(config, tuned["pressure"], seed=seed,
+                                          jerk_limit=limit),
+        "classical_ilc": lambda: classical_ilc(config, iterations=ilc_iterations, seed=seed,
+                                               jerk_limit=limit),
+        "yardstick": lambda: yardstick(config, budget=budget, start=tuned["current"],
+                                       seed=seed, jerk_limit=limit),
+    }
+    rows = []
+    for name in methods:
+        if name not in calls:
+            raise ValueError(f"unknown baseline {name!r}; expected one of {', '.join(METHODS)}")
+        try:
+            row = calls[name]()
+            row["status"], row["error"] = "ok", ""
+        except Exception as exc:  # one failing baseline must not stop the others
+            log.warning("baseline %s failed: %s", name, exc)
+            row = _row(name, math.nan, math.nan, limit, status="failed",
+                       error=f"{type(exc).__name__}: {exc}")
+        rows.append(row)
+    return rows
