@@ -37,6 +37,15 @@ COLUMNS = ["iteration", "engagement_time_s", "max_abs_jerk", "jerk_limit", "gamm
 CHECKPOINT = "checkpoint.pkl"
 CONVERGENCE_TOL = 0.02
 
+DEFAULT_INNER_LOOP = "compound"
+"""Inner pressure loop of a campaign unless told otherwise.
+
+With the hysteresis-compensating compound loop under it, the LP optimizes a pressure
+command and the three models are near-linear (the valve's hysteresis, dead zone and
+stick-slip creep stay inside the loop); with ``"none"`` the LP drives the valve current
+directly, as in the core paper's setup, and its models must absorb the valve's
+nonlinearity (see the README for the measured comparison)."""
+
 
 @dataclass
 class CampaignState:
@@ -56,8 +65,11 @@ class CampaignState:
 
 
 def jerk_limit_rad_s3(controller: LearningController, input_speed_rad_s: float) -> float:
-    """The comfort limit the LP enforces, as output jerk: ``w_in * sddot_max``, rad/s^3."""
-    return float(input_speed_rad_s * controller.config.low_level.sddot_max_per_s2)
+    """The comfort limit as output jerk: ``w_in * comfort_sddot_max_per_s2``, rad/s^3.
+
+    (The LP plans with two thirds of it, ``low_level.sddot_max_per_s2``.)
+    """
+    return float(input_speed_rad_s * controller.config.comfort_sddot_max_per_s2)
 
 
 def converged_iteration(rows: list[dict], tol: float = CONVERGENCE_TOL) -> int | None:
@@ -115,7 +127,7 @@ def _predictions(plan: Plan, prefix: str) -> dict[str, np.ndarray]:
 def new_state(*, iterations: int, temperature_c: float, inertia_kgm2: float, seed: int,
               bench_config: BenchConfig | None = None,
               controller_config: ControllerConfig | None = None,
-              inner_loop: str = "none") -> CampaignState:
+              inner_loop: str = DEFAULT_INNER_LOOP) -> CampaignState:
     """A fresh campaign: bench configuration, controller (from its poor start), seed."""
     if iterations < 1:
         raise ValueError(f"iterations must be >= 1, got {iterations}")
@@ -129,7 +141,7 @@ def new_state(*, iterations: int, temperature_c: float, inertia_kgm2: float, see
                          iterations=iterations, inner_loop=inner_loop)
 
 
-def default_controller_config(inner_loop: str = "none") -> ControllerConfig:
+def default_controller_config(inner_loop: str = DEFAULT_INNER_LOOP) -> ControllerConfig:
     """The default controller for a campaign with the given inner loop."""
     if inner_loop == "none":
         return ControllerConfig()

@@ -89,8 +89,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, default=None, help="result folder")
     p.add_argument("--resume", type=Path, default=None, metavar="DIR",
                    help="continue the campaign checkpointed in DIR")
-    p.add_argument("--inner-loop", choices=("none", "compound", "fuzzy-pid"), default="none",
-                   help="inner pressure loop under the learning controller")
+    p.add_argument("--inner-loop", choices=("none", "compound", "fuzzy-pid"),
+                   default="compound",
+                   help="inner pressure loop under the learning controller (default compound; "
+                        "none: the LP drives the valve current)")
     p.add_argument("--solver", choices=("CLARABEL", "HIGHS", "OSQP"), default=None,
                    type=str.upper, help="LP solver (default: the configured one)")
     p.add_argument("--no-plots", action="store_true", help="do not write figures")

@@ -92,14 +92,20 @@ class ControllerConfig:
         The optimizer's horizon, bounds, weights and solver.
     laws : LearningLaws
         Gains of eqs. (2) and (3).
+    comfort_sddot_max_per_s2 : float
+        The comfort specification: largest slip acceleration, 1/s^2, i.e. an output jerk of
+        ``input speed * comfort_sddot_max_per_s2`` (600 rad/s^3 at 50 rad/s). The LP's own
+        bound ``low_level.sddot_max_per_s2`` (8) is two thirds of it: the margin absorbs
+        what the linear models do not predict (the contact transient, lock-up).
     gamma0 : float
         Initial piston-model gain, normalised travel per bar (the piston model is driven
-        by the predicted pressure). Deliberately poor, as in the paper: 1/gamma0 = 6 bar,
-        about 20 % above what the default bench converges to at 40 C (~5 bar), so the
+        by the predicted pressure). Deliberately poor, as in the paper: 1/gamma0 = 5.5 bar,
+        about 40 % above what the default bench converges to at 40 C (~3.9 bar), so the
         first plans fill too long and the piston hits the plates under fill pressure.
     p1_0_bar : float
         Initial transition pressure, bar. Deliberately poor: 6 bar, about 1.5 bar above
-        the converged value at 8.4 kg m2 (too much torque at K1*, s1 well below 0.9).
+        the converged value at 8.4 kg m2 (too much torque at K1*, s1 well below 0.9) and
+        about 2.5 bar below the one at 28.6 kg m2.
     nb, nf, nk : int
         Structure of the three output-error models (third order, same small delay). The slip
         model is an integrator times a slip-rate model with ``nf - 1`` poles (the slip is
@@ -108,6 +114,9 @@ class ControllerConfig:
         Current below which the valve gives no pressure, A: the input offset of the
         pressure models for a current command (from the valve's EOL characterisation or
         its data sheet; about 130-150 mA).
+    pressure_pole_radius : float
+        Largest pole modulus of the two pressure models (0.98 at 10 ms: a time constant
+        of 0.5 s; the valve with its loop settles within ~0.1 s).
     slip_nb : int
         Numerator length of the slip(-rate) model. One coefficient: more pressure can only
         make the slip fall faster (a numerator with sign changes fits a batch as well but
@@ -119,10 +128,20 @@ class ControllerConfig:
         Batch recursive OE settings (per-batch forgetting factor, passes per batch).
     feedforward : FeedforwardProfile
         The first engagement's command.
-    tail_ramp_s, tail_hold_s, tail_margin_s : float
+    tail_rate_per_s, tail_dwell_s, tail_hold_s, tail_margin_s : float
         ``tail_margin_s`` after the predicted synchronisation (or at the end of the LP
-        horizon) the command ramps to its upper bound in ``tail_ramp_s`` and holds it for
-        ``tail_hold_s`` to clamp the locked clutch, s.
+        horizon) the command dwells ``tail_dwell_s`` at its last value (a slip the plan
+        has nearly closed closes at the landing torque, not under a rising one), then ramps
+        to its upper bound at ``tail_rate_per_s`` (command units per s) and holds it for
+        ``tail_hold_s`` to clamp the locked clutch, s. The rate
+        sets the jerk on a slip that is not quite closed yet: about 21 rad/s^3 per bar/s at
+        8.4 kg m2, so 1.5 A/s (25 bar/s) stays below the comfort limit.
+    use_measured_s1 : bool
+        Start the LP's slip phase from the slip measured at K1* last time rather than from
+        the target s1* (see ``slip_at_switch``).
+    kiss_margin_bar : float
+        1/gamma (the holding pressure at the predicted contact) stays at least this far
+        above the kiss point the slip model estimates, bar (see ``holding_floor_bar``).
     sync_cut_slip : float
         Predicted slip that counts as synchronised for the tail: the model's slow approach
         to zero hangs on a kiss point a little too low, and a last 2 % of slip is closed by
@@ -130,29 +149,38 @@ class ControllerConfig:
     """
 
     command_kind: str = "current"
-    low_level: LowLevelConfig = field(default_factory=lambda: LowLevelConfig(beta=1.0))
+    low_level: LowLevelConfig = field(
+        default_factory=lambda: LowLevelConfig(beta=1.0, sddot_max_per_s2=8.0,
+                                               landing_rate_per_s=15.0, piston_pole_hz=1.5))
     laws: LearningLaws = field(default_factory=LearningLaws)
-    gamma0: float = 1.0 / 6.0
+    comfort_sddot_max_per_s2: float = 12.0
+    gamma0: float = 1.0 / 5.5
     p1_0_bar: float = 6.0
     nb: int = 3
     nf: int = 3
     nk: int = 1
-    forgetting: float = 0.7
+    forgetting: float = 0.9
     passes: int = 30
     slip_nb: int = 1
+    pressure_pole_radius: float = 0.98
     valve_dead_zone_a: float = 0.14
     slip_leak: float = 0.9999
     feedforward: FeedforwardProfile = field(default_factory=FeedforwardProfile)
-    tail_ramp_s: float = 0.1
+    tail_rate_per_s: float = 1.5
+    tail_dwell_s: float = 0.08
     tail_hold_s: float = 0.2
     tail_margin_s: float = 0.02
-    sync_cut_slip: float = 0.02
+    sync_cut_slip: float = 0.03
+    kiss_margin_bar: float = 0.5
+    use_measured_s1: bool = True
 
     def __post_init__(self) -> None:
         if self.command_kind not in COMMAND_KINDS:
             raise ValueError(f"command_kind must be one of {COMMAND_KINDS}, "
                              f"got {self.command_kind!r}")
-        for name in ("gamma0", "p1_0_bar", "tail_ramp_s", "tail_hold_s", "tail_margin_s"):
+        for name in ("gamma0", "p1_0_bar", "tail_rate_per_s", "tail_hold_s", "tail_margin_s",
+                     "tail_dwell_s",
+                     "comfort_sddot_max_per_s2"):
             v = getattr(self, name)
             if not isinstance(v, int | float) or not math.isfinite(v) or v < 0:
                 raise ValueError(f"{name} must be a finite number >= 0, got {v!r}")
@@ -222,7 +250,7 @@ class LearnReport:
 def pressure_controller_config(**changes) -> ControllerConfig:
     """The default controller for a pressure command (an inner pressure loop on the bench).
 
-    The command is the clutch pressure target in bar, bounded to 0-12 bar: while the piston
+    The command is bounded to 0-12 bar: while the piston
     strokes, the valve's flow limit holds the pressure near 10-12 bar whatever the target,
     and a target the loop can follow keeps the command-to-pressure models linear (a 20 bar
     fill target saturates the loop and the LP then exploits the mis-fitted model). The
@@ -230,8 +258,10 @@ def pressure_controller_config(**changes) -> ControllerConfig:
     """
     cfg = ControllerConfig(
         command_kind="pressure",
-        low_level=LowLevelConfig(u_lb=0.0, u_ub=12.0, beta=0.1),
-        feedforward=PRESSURE_FEEDFORWARD)
+        low_level=LowLevelConfig(u_lb=0.0, u_ub=12.0, u_fill_max=8.0, beta=0.1,
+                                 sddot_max_per_s2=8.0, landing_rate_per_s=15.0,
+                                 piston_pole_hz=1.5),
+        feedforward=PRESSURE_FEEDFORWARD, tail_rate_per_s=25.0)
     return cfg.replace(**changes) if changes else cfg
 
 
@@ -300,14 +330,21 @@ class LearningController:
         # second-order slip-rate model, and the estimator identifies the slip rate
         orders = {"filling_pressure": (cfg.nb, cfg.nf), "slip_pressure": (cfg.nb, cfg.nf),
                   "slip": (cfg.slip_nb, cfg.nf - 1)}
+        # pressure models: a valve with its loop settles within ~0.1 s; a pole beyond
+        # pressure_pole_radius (0.98: time constant 0.5 s) is an artefact of the fill data
+        radius = {"filling_pressure": cfg.pressure_pole_radius,
+                  "slip_pressure": cfg.pressure_pole_radius, "slip": 0.999}
         self.estimators = {
             name: BatchRecursiveOE(*orders[name], cfg.nk, sample_time_s=ts,
                                    forgetting=cfg.forgetting, passes=cfg.passes,
                                    offset=offsets[name],
-                                   u_offset=None if name == "slip" else u0)
+                                   u_offset=None if name == "slip" else u0,
+                                   stability_radius=radius[name])
             for name in ("filling_pressure", "slip_pressure", "slip")}
+        self._feasible_estimators: dict | None = None
         self.last_feasible: LowLevelResult | None = None
         self._feasible_params: tuple[float, float] | None = None
+        self._last_s1 = math.nan
 
     # -------------------------------------------------------------------------------
     @property
@@ -322,6 +359,51 @@ class LearningController:
         if any(m is None for m in ms):
             return None
         return ModelSet(ms[0], ms[1], integrate_slip_rate(ms[2], self.config.slip_leak))
+
+    def slip_at_switch(self) -> float:
+        """The slip the LP starts its slip phase from at K1* (its ``s_init``).
+
+        The target s1* of eq. (3), or, with ``use_measured_s1``, the slip measured at K1* in
+        the last optimized engagement when it lies within 0.05 of the target: p1 learning
+        leaves s1 inside its dead band, and planning from where the slip really is keeps
+        the whole predicted slip trajectory, and the deceleration before lock-up, on time.
+        """
+        target = self.config.laws.s1_target
+        s1 = self._last_s1
+        if self.config.use_measured_s1 and math.isfinite(s1) and abs(s1 - target) <= 0.05:
+            return float(s1)
+        return target
+
+    def kiss_point_bar(self) -> float:
+        """The clutch's kiss point (pressure at which the plates start to transmit torque),
+        bar, as the slip model estimates it: its input offset, converted to bar through the
+        filling-pressure model for a current command. NaN without models."""
+        rate = self.estimators["slip"].model
+        if rate is None:
+            return math.nan
+        u0 = float(rate.u_offset)
+        if self.config.command_kind == "pressure":
+            return u0
+        fill = self.estimators["filling_pressure"].model
+        if fill is None:
+            return math.nan
+        return float(fill.y_offset + fill.dc_gain * (u0 - fill.u_offset))
+
+    def holding_floor_bar(self) -> float:
+        """Lowest 1/gamma (the piston model's holding pressure), bar.
+
+        At the predicted contact (1d) holds the pressure at most (1 + eps / 2 pi f) / gamma;
+        below the kiss point the real piston would stop short of the plates and creep in
+        only when the pressure ramps up after K1 - N (a late, ill-detected contact that sends
+        eq. (2) the wrong way). 1/gamma is therefore kept at or above the slip model's kiss
+        point plus ``kiss_margin_bar``.
+        """
+        kiss = self.kiss_point_bar()
+        if not math.isfinite(kiss):
+            return math.nan
+        ll = self.config.low_level
+        factor = ll.z_final + ll.epsilon_per_s / (2.0 * math.pi * ll.piston_pole_hz)
+        return (kiss + self.config.kiss_margin_bar) / factor
 
     def p1_reach_bar(self) -> float:
         """Largest p1 the command can produce, bar: the pressure bound, and for a pressure
@@ -366,9 +448,11 @@ class LearningController:
         top = cfg.low_level.u_ub
         if sync_index is not None:
             command = command[:self.lp_samples(command.size, sync_index)]
-        ramp = np.linspace(command[-1], top, max(int(round(cfg.tail_ramp_s / ts)), 1) + 1)[1:]
+        n_ramp = max(int(math.ceil(max(top - command[-1], 0.0) / (cfg.tail_rate_per_s * ts))), 1)
+        dwell = np.full(int(round(cfg.tail_dwell_s / ts)), command[-1])
+        ramp = np.linspace(command[-1], top, n_ramp + 1)[1:]
         hold = np.full(int(round(cfg.tail_hold_s / ts)), top)
-        return np.clip(np.concatenate([command, ramp, hold]), cfg.low_level.u_lb,
+        return np.clip(np.concatenate([command, dwell, ramp, hold]), cfg.low_level.u_lb,
                        cfg.low_level.u_ub)
 
     def sync_index(self, result: LowLevelResult) -> int | None:
@@ -407,7 +491,7 @@ class LearningController:
         if self.models is None:
             raise RuntimeError("initialise() the models with a feed-forward engagement first")
         res = self.optimizer.solve(self.models, self.gamma, self.p1_bar,
-                                   s_init=self.config.laws.s1_target)
+                                   s_init=self.slip_at_switch())
         if not res.ok and self._feasible_params is not None \
                 and self._feasible_params != (self.gamma, self.p1_bar):
             # the learning laws moved gamma or p1 where the LP has no answer (e.g. a p1 the
@@ -417,10 +501,19 @@ class LearningController:
                         self.gamma, self.p1_bar, *self._feasible_params)
             self.gamma, self.p1_bar = self._feasible_params
             res = self.optimizer.solve(self.models, self.gamma, self.p1_bar,
-                                       s_init=self.config.laws.s1_target)
+                                       s_init=self.slip_at_switch())
+        if not res.ok and self._feasible_estimators is not None:
+            # the re-estimated models make the LP infeasible: go back to the models of the
+            # last feasible plan (the estimators with their covariances) and log it
+            log.warning("low level: %s with the re-estimated models; reverting to the models "
+                        "of the last feasible plan", res.status)
+            self.estimators = copy.deepcopy(self._feasible_estimators)
+            res = self.optimizer.solve(self.models, self.gamma, self.p1_bar,
+                                       s_init=self.slip_at_switch())
         if res.ok:
             self.last_feasible = res
             self._feasible_params = (self.gamma, self.p1_bar)
+            self._feasible_estimators = copy.deepcopy(self.estimators)
             sync = self.sync_index(res)
             return Plan(result=res, used=res, command=self.with_tail(res.command, sync),
                         lp_samples=self.lp_samples(res.horizon, sync))
@@ -478,8 +571,14 @@ class LearningController:
         # learning laws (only from an optimized engagement: they need t*_start and K1*)
         gamma_before, p1_before = self.gamma, self.p1_bar
         if used is not None and not plan.fallback:
+            self._last_s1 = s1
             timing = contact_timing_error(used.t_start_pred_s, t_start, cfg.laws)
             inv = update_inverse_gamma(1.0 / self.gamma, used.t_start_pred_s, t_start, cfg.laws)
+            floor = self.holding_floor_bar()
+            if math.isfinite(floor) and inv < floor:
+                log.info("1/gamma %.3f bar below the kiss-point floor %.3f bar: clipped",
+                         inv, floor)
+                inv = floor
             self.gamma = 1.0 / inv
             p1 = update_p1(self.p1_bar, s1, cfg.laws, timing, self.p1_sensitivity())
             self.p1_bar = min(p1, self.p1_reach_bar())

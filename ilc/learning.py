@@ -92,10 +92,10 @@ class LearningLaws:
         Safety bounds on p1, bar.
     """
 
-    rho: float = -0.5
+    rho: float = -0.6
     sigma_s: float = 0.06
-    tau_bar: float = -0.3
-    varsigma: float = 0.03
+    tau_bar: float = -0.5
+    varsigma: float = 0.04
     dead_band: float = 0.15
     s1_target: float = 0.9
     contact_margin_s: float = 0.0

@@ -23,6 +23,8 @@ block      rows                meaning
                                (z_final + epsilon / 2 pi f_z) / gamma (column bounds)
 ``DU``     k = 1..K-1          u(k) - u(k-1) - d+(k) + d-(k) = 0
 ``SD``     k = K1+1..K-1       (1i) |s(k) - s(k-1)| <= sdot_max Ts
+``LAND``   k = K1+1..K-1       s(k) - (1 - c Ts) s(k-1) >= 0 (exponential landing, with
+                               ``landing_rate_per_s`` c > 0)
 ``SDD``    k = K1+1..K-1       (1i) |s(k) - 2 s(k-1) + s(k-2)| <= sddot_max Ts^2, the
                                slip before K1 on the line from 1 at contact to s_init at K1
                                (with ``slip_limits_from_switch=False`` from K1+2, LP slips
@@ -329,6 +331,7 @@ class LPStructure:
         sel = ks - 2 >= k1
         add(r[sel], cs + ks[sel] - 2 - k1, 0, 1.0)
         blocks["SDD"] = (row0, row0 + ks.size)
+        sdd_rows = ks.size
         if soft_switch:
             # the first acceleration row (K1+1, across the switch) is elastic:
             #   s(K1+1) - 2 s(K1) + c1 - sigma <= a   (this row)   and
@@ -339,7 +342,16 @@ class LPStructure:
             add([row0 + ks.size], csw, 0, 1.0)
             blocks["SW"] = (row0 + ks.size, row0 + ks.size + 1)
             row0 += 1
-        row0 += ks.size
+        row0 += sdd_rows
+        if cfg.landing_rate_per_s > 0:
+            # exponential landing: the slip falls at most landing_rate * s per second,
+            # s(k) - (1 - c Ts) s(k-1) >= 0, so a slip error near zero leaves a small slip rate
+            ks = np.arange(k1 + 1, n_k)
+            r = row0 + ks - (k1 + 1)
+            add(r, cs + ks - k1, 0, 1.0)
+            add(r, cs + ks - 1 - k1, 0, -(1.0 - cfg.landing_rate_per_s * cfg.sample_time_s))
+            blocks["LAND"] = (row0, row0 + ks.size)
+            row0 += ks.size
         n_row = row0
 
         row = np.concatenate(rows)
@@ -365,6 +377,8 @@ class LPStructure:
         col_upper = np.full(n_col, INF)
         col_lower[cu : cu + n_k] = cfg.u_lb
         col_upper[cu : cu + n_k] = cfg.u_ub
+        if cfg.u_fill_max is not None:  # the fill pulse's own bound, before contact
+            col_upper[cu : cu + m_c] = min(cfg.u_fill_max, cfg.u_ub)
         col_lower[cp + nk1 : cp + n_k] = cfg.p_lb_bar
         col_upper[cp + nk1 : cp + n_k] = cfg.p_ub_bar
         col_lower[cs : cs + k2] = 0.0
@@ -386,6 +400,9 @@ class LPStructure:
         lo, hi = blocks["SDD"]
         row_lower[lo:hi] = -cfg.sddot_max_per_s2 * cfg.sample_time_s**2
         row_upper[lo:hi] = cfg.sddot_max_per_s2 * cfg.sample_time_s**2
+        if "LAND" in blocks:
+            lo2, hi2 = blocks["LAND"]
+            row_upper[lo2:hi2] = INF
         if soft_switch:
             row_lower[lo] = -INF
             lo, hi = blocks["SW"]

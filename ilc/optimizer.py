@@ -135,6 +135,13 @@ class LowLevelConfig:
         elastic: its violation costs ``switch_jerk_weight`` per unit in (1a) and the LP stays
         feasible. With False, the acceleration rows start at K1+2, where only LP slips
         appear.
+    landing_rate_per_s : float
+        With c > 0 the slip may fall at most c s per second (rows ``LAND``): near zero it
+        lands exponentially instead of at the slip-acceleration bound, so a prediction
+        error of the slip, ds, leaves a slip rate of about c ds at lock-up instead of
+        sqrt(2 sddot_max ds) (and the lock-up jerk is bounded accordingly). The predicted
+        slip then never reaches zero: the controller ends the plan at a small slip and
+        clamps the clutch with a rate-limited ramp. 0 turns it off (the paper's LP).
     switch_jerk_weight : float
         Price of a violation of the slip-acceleration limit across the switch, per unit of
         slip per sample^2 (1e4: violating by the whole limit 0.0012 costs as much as 12
@@ -160,6 +167,9 @@ class LowLevelConfig:
         Largest |d2s/dt2| (1i), 1/s^2.
     u_lb, u_ub : float
         Command bounds (1k), command units (A or bar).
+    u_fill_max : float or None
+        A lower upper bound for the fill, before the predicted contact K1-N (None: u_ub).
+        It limits the pressure the piston can carry into the plates when it arrives early.
     p_lb_bar, p_ub_bar : float
         Pressure bounds (1l), bar.
     solver : str
@@ -200,12 +210,14 @@ class LowLevelConfig:
     approach_samples: int = 1
     cap_pressure_before_switch: bool = True
     slip_limits_from_switch: bool = True
+    landing_rate_per_s: float = 0.0
     switch_jerk_weight: float = 1.0e4
     beta: float = 0.05
     sdot_max_per_s: float = 1.5
     sddot_max_per_s2: float = 12.0
     u_lb: float = 0.0
     u_ub: float = 1.2
+    u_fill_max: float | None = None
     p_lb_bar: float = 0.0
     p_ub_bar: float = 20.0
     solver: str = "HIGHS"
@@ -230,7 +242,7 @@ class LowLevelConfig:
         for name in positive:
             if not getattr(self, name) > 0:
                 raise ValueError(f"LowLevelConfig.{name} must be > 0, got {getattr(self, name)}")
-        for name in ("epsilon_per_s", "beta"):
+        for name in ("epsilon_per_s", "beta", "landing_rate_per_s"):
             if getattr(self, name) < 0:
                 raise ValueError(f"LowLevelConfig.{name} must be >= 0, got {getattr(self, name)}")
         for name in ("k2_star", "k1_min", "k1_max", "n_contact", "osqp_max_iter",
@@ -522,6 +534,7 @@ class CvxpyLP:
         cons += [
             u >= cfg.u_lb,
             u <= cfg.u_ub,
+            *([u[:m_c] <= min(cfg.u_fill_max, cfg.u_ub)] if cfg.u_fill_max is not None else []),
             p[nk1:] >= cfg.p_lb_bar,
             p[nk1:] <= cfg.p_ub_bar,
             p[k1] == p1,
@@ -543,8 +556,9 @@ class CvxpyLP:
         ]
         if m_c > 1:
             cons += [z[1:m_c] >= 0, z[1:m_c] <= cfg.z_final]
+        if cfg.landing_rate_per_s > 0:
+            cons += [s[1:] - (1.0 - cfg.landing_rate_per_s * ts) * s[:-1] >= 0]
         if cfg.slip_limits_from_switch:
-            # pre-switch slips c1 = s(K1-1), c2 = s(K1-2): affine in the parameter s_init
             # pre-switch slip s(K1-1) (ilc.lp_direct.pre_switch_slip), affine in s_init;
             # the limit across the switch is elastic (slack priced by switch_jerk_weight)
             step = 1.0 / cfg.n_contact
