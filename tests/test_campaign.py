@@ -1,0 +1,207 @@
+"""Learning campaigns: result files, reproducibility, resume, learning direction, bad input."""
+
+import ast
+import csv
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from experiments.campaign import (
+    COLUMNS,
+    converged_iteration,
+    load_checkpoint,
+    new_state,
+    run_campaign,
+)
+from experiments.cli import main
+from ilc.controller import LearningController, pressure_controller_config
+from plant import make_bench
+
+ROOT = Path(__file__).resolve().parents[1]
+SUMMARY_KEYS = ["iterations", "temperature_c", "inertia_kgm2", "jerk_limit",
+                "final_engagement_time_s", "final_max_abs_jerk", "converged_iteration"]
+
+
+def _rows(state):
+    return [{k: r[k] for k in ("engagement_time_s", "max_abs_jerk", "gamma", "p1_bar", "k1",
+                               "t_start_s", "s1")} for r in state.rows]
+
+
+def _same(a, b):
+    assert len(a) == len(b)
+    for ra, rb in zip(a, b, strict=True):
+        for k in ra:
+            va, vb = float(ra[k]), float(rb[k])
+            assert (math.isnan(va) and math.isnan(vb)) or va == vb, (k, va, vb)
+
+
+@pytest.fixture(scope="module")
+def short_campaign(tmp_path_factory):
+    out = tmp_path_factory.mktemp("campaign")
+    assert main(["campaign", "--iterations", "3", "--seed", "4", "--out", str(out),
+                 "--quiet"]) == 0
+    return out
+
+
+def test_result_files_follow_the_contract(short_campaign):
+    with open(short_campaign / "iterations.csv") as fh:
+        reader = csv.DictReader(fh)
+        assert reader.fieldnames[: len(COLUMNS)] == COLUMNS
+        rows = list(reader)
+    assert [int(r["iteration"]) for r in rows] == [0, 1, 2, 3]
+    for r in rows:
+        assert float(r["solve_time_s"]) >= 0
+        assert float(r["jerk_limit"]) == pytest.approx(600.0)
+    summary = json.loads((short_campaign / "summary.json").read_text())
+    assert all(k in summary for k in SUMMARY_KEYS)
+    assert summary["iterations"] == 3
+    traces = np.load(short_campaign / "traces.npz")
+    for i in range(4):
+        assert f"it{i:02d}_measured_pressure_bar" in traces.files
+        assert f"it{i:02d}_true_slip" in traces.files
+    assert "it03_predicted_slip" in traces.files
+    for png in ("engagements.png", "learning.png", "predictions.png", "performance.png"):
+        assert (short_campaign / png).stat().st_size > 10_000
+
+
+def test_learning_moves_gamma_and_p1_the_right_way():
+    """From the poor start (1/gamma and p1 too high at 8.4 kg m2) both must fall."""
+    state = new_state(iterations=4, temperature_c=40.0, inertia_kgm2=8.4, seed=2)
+    run_campaign(state, None, plots=False)
+    first, last = state.rows[0], state.rows[-1]
+    assert 1.0 / last["gamma"] < 1.0 / first["gamma"] - 0.5
+    assert last["p1_bar"] < first["p1_bar"]
+    # the piston is predicted to touch earlier and the slip at K1* moves towards 0.9
+    assert state.rows[-1]["t_start_predicted_s"] < state.rows[1]["t_start_predicted_s"]
+    assert abs(state.rows[-1]["s1"] - 0.9) < abs(state.rows[1]["s1"] - 0.9)
+
+
+def test_same_seed_same_numbers_and_resume_equals_uninterrupted(tmp_path):
+    full = new_state(iterations=3, temperature_c=40.0, inertia_kgm2=8.4, seed=11)
+    run_campaign(full, None, plots=False)
+    again = new_state(iterations=3, temperature_c=40.0, inertia_kgm2=8.4, seed=11)
+    run_campaign(again, None, plots=False)
+    _same(_rows(full), _rows(again))
+    # a campaign killed after its first optimized engagement, resumed from its checkpoint
+    part = new_state(iterations=1, temperature_c=40.0, inertia_kgm2=8.4, seed=11)
+    run_campaign(part, tmp_path, plots=False)
+    resumed = load_checkpoint(tmp_path)
+    resumed.iterations = 3
+    run_campaign(resumed, tmp_path, plots=False)
+    _same(_rows(full), _rows(resumed))
+
+
+def test_cli_resume_continues_a_campaign(tmp_path):
+    assert main(["campaign", "--iterations", "1", "--seed", "3", "--out", str(tmp_path),
+                 "--quiet", "--no-plots"]) == 0
+    state = load_checkpoint(tmp_path)
+    assert state.done == 1
+    state.iterations = 2
+    from experiments.campaign import save_checkpoint
+    save_checkpoint(state, tmp_path)
+    assert main(["campaign", "--resume", str(tmp_path), "--quiet", "--no-plots"]) == 0
+    assert load_checkpoint(tmp_path).done == 2
+    assert len(list(csv.DictReader(open(tmp_path / "iterations.csv")))) == 3
+
+
+def test_converged_iteration_follows_design_definition():
+    def row(i, t, g=0.2, p=4.0, j=500.0):
+        return {"iteration": i, "engagement_time_s": t, "gamma": g, "p1_bar": p,
+                "max_abs_jerk": j, "jerk_limit": 600.0}
+    rows = [row(1, 0.8, 0.15, 6.0, 2000), row(2, 0.9, 0.18), row(3, 1.00), row(4, 1.01),
+            row(5, 0.995), row(6, 1.00)]
+    assert converged_iteration(rows) == 3
+    rows[4]["max_abs_jerk"] = 700.0  # jerk above its limit at 5: only 6 counts
+    assert converged_iteration(rows) == 6
+    rows[-1]["engagement_time_s"] = math.nan
+    assert converged_iteration(rows) is None
+    assert converged_iteration([]) is None
+
+
+@pytest.mark.parametrize(
+    ("args", "needle"),
+    [(["--iterations", "0"], "--iterations"), (["--inertia", "-1"], "--inertia"),
+     (["--temperature", "nan"], "--temperature"), (["--solver", "MOSEK"], "MOSEK"),
+     (["--config", "/no/such.toml"], "/no/such.toml"), (["--inner-loop", "bang"], "bang")])
+def test_campaign_bad_options_give_one_line_errors(args, needle, tmp_path, capsys):
+    with pytest.raises(SystemExit) as exc:
+        rc = main(["campaign", "--out", str(tmp_path / "x"), *args])
+        raise SystemExit(rc)
+    assert exc.value.code == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and needle in err
+
+
+def test_resume_of_nothing_is_a_clear_error(tmp_path, capsys):
+    assert main(["campaign", "--resume", str(tmp_path)]) == 2
+    assert "no campaign to resume" in capsys.readouterr().err
+
+
+def test_config_file_is_read_and_validated(tmp_path, capsys):
+    good = tmp_path / "c.toml"
+    good.write_text("[bench]\noil_viscosity_40c_mm2_s = 40.0\n[controller.laws]\nrho = -0.5\n")
+    from experiments.config import load_config
+    bench, ctl = load_config(good, pressure_controller_config())
+    assert bench.oil_viscosity_40c_mm2_s == 40.0 and ctl.laws.rho == -0.5
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[controller]\nno_such_gain = 1\n")
+    assert main(["campaign", "--out", str(tmp_path / "o"), "--config", str(bad)]) == 2
+    assert "no_such_gain" in capsys.readouterr().err
+
+
+def test_nan_measurement_leaves_models_and_laws_unchanged():
+    ctl = LearningController(pressure_controller_config())
+    bench = make_bench()
+    plan = ctl.feedforward_plan()
+    from experiments.valve import make_pressure_loop
+    bench = make_bench(pressure_loop=make_pressure_loop("compound"))
+    e = bench.engage(plan.command, 0.01, kind="pressure")
+    ctl.initialise(plan, e.measurement)
+    before = [m.f.copy() for m in ctl.models]
+    plan = ctl.plan()
+    e = bench.engage(plan.command, 0.01, kind="pressure")
+    m = e.measurement
+    bad = type(m)(t=m.t, current_a=m.current_a, pressure_bar=np.where(m.t > 0.5, np.nan,
+                                                                      m.pressure_bar),
+                  speed_in_rad_s=m.speed_in_rad_s, speed_out_rad_s=m.speed_out_rad_s,
+                  temperature_c=m.temperature_c)
+    g, p1 = ctl.gamma, ctl.p1_bar
+    report = ctl.learn(plan, bad)
+    assert "refused" in report.model_updates["all"]
+    assert (ctl.gamma, ctl.p1_bar) == (g, p1)
+    for f0, mdl in zip(before, ctl.models, strict=True):
+        np.testing.assert_array_equal(f0, mdl.f)
+
+
+def test_commands_stay_inside_the_actuator_range():
+    ctl = LearningController(pressure_controller_config())
+    from experiments.valve import make_pressure_loop
+    bench = make_bench(pressure_loop=make_pressure_loop("compound"))
+    plan = ctl.feedforward_plan()
+    ctl.initialise(plan, bench.engage(plan.command, 0.01, kind="pressure").measurement)
+    for _ in range(2):
+        plan = ctl.plan()
+        ll = ctl.config.low_level
+        assert plan.command.min() >= ll.u_lb and plan.command.max() <= ll.u_ub
+        e = bench.engage(plan.command, 0.01, kind="pressure")
+        assert e.measurement.current_a.max() <= 1.2 + 5e-3  # sensor noise on top of 1.2 A
+        ctl.learn(plan, e.measurement)
+
+
+@pytest.mark.parametrize("package", ["ilc", "identification"])
+def test_controller_and_estimators_never_import_the_simulator(package):
+    """Only plant.interface may be imported: the controller sees what sensors measure."""
+    for path in (ROOT / package).glob("*.py"):
+        tree = ast.parse(path.read_text())
+        for node in ast.walk(tree):
+            names = []
+            if isinstance(node, ast.ImportFrom) and node.module:
+                names = [node.module]
+            elif isinstance(node, ast.Import):
+                names = [a.name for a in node.names]
+            for name in names:
+                if name == "plant" or name.startswith("plant."):
+                    assert name == "plant.interface", f"{path.name} imports {name}"
