@@ -57,6 +57,41 @@ def _int(name: str):
     return parse
 
 
+def _float_list(name: str, lo: float | None = None, hi: float | None = None, strict=False):
+    """Comma-separated numbers, e.g. ``40,70``; the error names the bad item."""
+    one = _finite(name, lo, hi, strict)
+
+    def parse(text: str) -> list[float]:
+        items = [t.strip() for t in text.split(",")]
+        if not text.strip() or any(not t for t in items):
+            raise argparse.ArgumentTypeError(
+                f"{name} must be comma-separated numbers, got {text!r}")
+        out = []
+        for t in items:
+            try:
+                v = one(t)
+            except argparse.ArgumentTypeError as exc:
+                raise argparse.ArgumentTypeError(f"{exc} in {text!r}") from None
+            if v in out:
+                raise argparse.ArgumentTypeError(f"{name}: {t!r} is given twice in {text!r}")
+            out.append(v)
+        return out
+    return parse
+
+
+def _nonneg_int(name: str):
+    def parse(text: str) -> int:
+        try:
+            v = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(
+                f"{name} must be an integer >= 0, got {text!r}") from None
+        if v < 0:
+            raise argparse.ArgumentTypeError(f"{name} must be an integer >= 0, got {text!r}")
+        return v
+    return parse
+
+
 def _add_plant_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--temperature", type=_finite("--temperature", -30.0, 150.0), default=40.0,
                    help="oil temperature, deg C (default 40)")
@@ -110,6 +145,37 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, required=True, help="output folder (valve.json, PNGs)")
     _add_plant_options(p)
 
+    p = sub.add_parser("sweep", help="robustness sweep: campaigns over a grid and random "
+                                     "plants, with baselines")
+    p.add_argument("--temperatures", type=_float_list("--temperatures", -30.0, 150.0),
+                   default=[40.0], help="oil temperatures, deg C, comma-separated (default 40)")
+    p.add_argument("--inertias", type=_float_list("--inertias", 0.0, strict=True),
+                   default=[8.4], help="load inertias, kg m2, comma-separated (default 8.4)")
+    p.add_argument("--iterations", type=_positive_int("--iterations"), default=12,
+                   help="optimized engagements per campaign (default 12)")
+    p.add_argument("--out", type=Path, required=True, help="sweep folder")
+    p.add_argument("--workers", type=_nonneg_int("--workers"), default=2,
+                   help="local worker processes (default 2; 0: in this process)")
+    p.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                   help="Dask scheduler address (tcp://host:8786), or 'local' for a "
+                        "LocalCluster of --workers processes (default: local process pool)")
+    p.add_argument("--variations", type=_nonneg_int("--variations"), default=0,
+                   help="number of random plants at the nominal point (default 0)")
+    p.add_argument("--seed", type=_int("--seed"), default=0,
+                   help="campaign seed; random plant i is random_config(seed + i) (default 0)")
+    p.add_argument("--inner-loop", choices=("none", "compound", "fuzzy-pid"), default=None,
+                   help="inner pressure loop of the campaigns (default: the campaign's)")
+    p.add_argument("--baselines", action=argparse.BooleanOptionalAction, default=True,
+                   help="run baselines (a)-(d) for the grid conditions and write report.md "
+                        "(default on)")
+    p.add_argument("--yardstick-budget", type=_positive_int("--yardstick-budget"),
+                   default=None, help="engagements per yardstick search (default 800)")
+    p.add_argument("--no-plots", action="store_true", help="do not write figures")
+    p.add_argument("--quiet", action="store_true", help="no progress bar or summary")
+
+    p = sub.add_parser("report", help="write DIR/report.md of a sweep")
+    p.add_argument("--sweep", type=Path, required=True, metavar="DIR", help="sweep folder")
+
     p = sub.add_parser("bench", help="benchmarks: solver timing, simulator and estimator speed")
     p.add_argument("--out", type=Path, required=True, help="output folder (bench.json)")
     p.add_argument("--repeats", type=_positive_int("--repeats"), default=20)
@@ -133,6 +199,12 @@ def main(argv: list[str] | None = None) -> int:
         if args.command == "valve":
             from experiments.valve import cli_valve
             return cli_valve(args)
+        if args.command == "sweep":
+            from experiments.sweep import cli_sweep
+            return cli_sweep(args)
+        if args.command == "report":
+            from experiments.report import cli_report
+            return cli_report(args)
         if args.command == "bench":
             from benchmarks.run import run_bench
             return run_bench(args)
