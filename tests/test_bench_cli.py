@@ -1,0 +1,19 @@
+"""``clutch-ilc bench``: the benchmark keys of the solver, simulator and estimator issues."""
+
+import json
+
+from experiments.cli import main
+
+
+def test_bench_writes_all_keys(tmp_path, capsys):
+    assert main(["bench", "--out", str(tmp_path), "--quick"]) == 0
+    data = json.loads((tmp_path / "bench.json").read_text())
+    for key in ("bisection_ms", "bisection_rebuild_ms", "bisection_direct_ms",
+                "bisection_warm_ms", "objective_rel_diff", "sim_realtime_factor",
+                "oe_update_ms"):
+        assert key in data, key
+    for solver in ("CLARABEL", "HIGHS", "OSQP"):
+        assert solver in data["bisection_ms"]
+    assert data["objective_rel_diff"] < 1e-6
+    assert data["sim_realtime_factor"] > 1.0 and data["oe_update_ms"] > 0
+    assert "written" in capsys.readouterr().out
