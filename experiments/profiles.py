@@ -7,12 +7,16 @@ from pathlib import Path
 import numpy as np
 
 
-def fill_ramp_profile(*, fill_level: float = 1.2, fill_s: float = 0.15,
-                      hold_level: float = 0.3, hold_s: float = 0.05,
-                      ramp_to: float = 0.9, ramp_s: float = 1.2,
+def fill_ramp_profile(*, fill_level: float = 1.2, fill_s: float = 0.08,
+                      hold_level: float = 0.36, hold_s: float = 0.15,
+                      ramp_to: float = 0.8, ramp_s: float = 1.0,
                       end_level: float = 1.2, end_s: float = 0.4,
                       sample_time_s: float = 0.01) -> np.ndarray:
-    """Fill pulse, low hold, linear ramp, then full command to clamp the clutch.
+    """Fill pulse, hold just above the kiss point, linear ramp, then full command.
+
+    The default (in A) suits the default bench: 80 ms at full current fills most of the
+    3 mm stroke, the piston creeps onto the plates at 0.36 A (~3.6 bar, kiss point 3 bar),
+    the ramp synchronises an 8.4 kg m2 load in about 0.6 s.
 
     Levels are in command units (A for a current command, bar for a pressure command);
     durations in s. Returns one value per ``sample_time_s``.
