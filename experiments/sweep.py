@@ -410,7 +410,7 @@ class _Dask:
         self.cluster = None
         if address == "local":
             self.cluster = LocalCluster(n_workers=max(workers, 1), threads_per_worker=1,
-                                        processes=True, dashboard_address=None)
+                                        processes=True)
             address = self.cluster
         self.client = Client(address)
 
@@ -740,7 +740,16 @@ def plot_robustness(out: str | Path, conditions: Sequence[Condition],
 # command line
 # --------------------------------------------------------------------------------------
 def cli_sweep(args) -> int:
-    """``clutch-ilc sweep``: expand the grid, run the sweep, print a short summary."""
+    """``clutch-ilc sweep``: expand the grid, run the sweep, print a short summary.
+
+    Exit status 0 when every condition ran (or was cached), 1 when some failed (they are
+    in ``sweep.csv`` with their errors), 2 on bad input (raised as ``ValueError``).
+    """
+    if args.scheduler is not None and logging.getLogger().getEffectiveLevel() > logging.INFO:
+        import distributed  # noqa: F401 - its import sets its loggers to INFO
+
+        # they would reach the root handler of the CLI: keep them for --verbose
+        logging.getLogger("distributed").setLevel(logging.WARNING)
     conditions = expand_grid(args.temperatures, args.inertias, args.variations, args.seed)
     res = run_sweep(conditions, iterations=args.iterations, out=args.out,
                     workers=args.workers, scheduler=args.scheduler,
