@@ -17,7 +17,6 @@ Unknown keys are errors naming the key.
 from __future__ import annotations
 
 import dataclasses
-import tomllib
 from pathlib import Path
 from typing import Any
 
@@ -25,6 +24,7 @@ from ilc.controller import ControllerConfig, FeedforwardProfile
 from ilc.learning import LearningLaws
 from ilc.optimizer import LowLevelConfig
 from plant import BenchConfig
+from plant.config import read_toml
 
 
 def _build(cls, values: dict[str, Any], where: str):
@@ -61,13 +61,7 @@ def controller_config_from_dict(values: dict[str, Any],
 def load_config(path: str | Path, controller_base: ControllerConfig | None = None
                 ) -> tuple[BenchConfig, ControllerConfig]:
     """Read a campaign TOML file; returns the bench and controller configurations."""
-    path = Path(path)
-    try:
-        data = tomllib.loads(path.read_text())
-    except FileNotFoundError as exc:
-        raise ValueError(f"config file not found: {path}") from exc
-    except tomllib.TOMLDecodeError as exc:
-        raise ValueError(f"config file {path} is not valid TOML: {exc}") from exc
+    data = read_toml(path)
     unknown = sorted(set(data) - {"bench", "controller"})
     if unknown:
         raise ValueError(f"unknown table(s) in {path}: {', '.join(unknown)} "

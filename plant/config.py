@@ -36,6 +36,17 @@ def _p(default: Any, unit: str, source: str, doc: str) -> Any:
     return field(default=default, metadata={"unit": unit, "source": source, "doc": doc})
 
 
+
+def read_toml(path: str | Path) -> dict[str, Any]:
+    """Read a TOML file; a missing file or bad TOML raises ``ValueError`` with the path."""
+    path = Path(path)
+    try:
+        return tomllib.loads(path.read_text())
+    except FileNotFoundError as exc:
+        raise ValueError(f"config file not found: {path}") from exc
+    except tomllib.TOMLDecodeError as exc:
+        raise ValueError(f"config file {path} is not valid TOML: {exc}") from exc
+
 @dataclass(frozen=True)
 class BenchConfig:
     """Parameters of the simulated wet-clutch test bench.
@@ -210,13 +221,7 @@ class BenchConfig:
     @classmethod
     def from_toml(cls, path: str | Path) -> BenchConfig:
         """Load from a TOML file: top-level keys, or a ``[bench]`` table, are field names."""
-        path = Path(path)
-        try:
-            data = tomllib.loads(path.read_text())
-        except FileNotFoundError as exc:
-            raise ValueError(f"config file not found: {path}") from exc
-        except tomllib.TOMLDecodeError as exc:
-            raise ValueError(f"config file {path} is not valid TOML: {exc}") from exc
+        data = read_toml(path)
         if "bench" in data and isinstance(data["bench"], dict):
             data = data["bench"]
         return cls.from_dict(data)
