@@ -102,15 +102,21 @@ def perturb_models(models: ModelSet, rng: np.random.Generator, rel: float = 0.01
 
 
 def campaign_sequence(n: int, seed: int = 0) -> list[tuple[ModelSet, float, float]]:
-    """``n`` consecutive engagements' (models, gamma, p1) as a campaign drifts them."""
+    """``n`` consecutive engagements' (models, gamma, p1) of a converged campaign.
+
+    Each engagement's models are the reference models perturbed afresh (the estimator's
+    noise from one engagement to the next), gamma and p1 scatter around their reference
+    values (2 % and 0.1 bar). Perturbations do not accumulate: a random walk would drift
+    into infeasible plans after some tens of engagements, which a converged campaign does
+    not do.
+    """
     rng = np.random.default_rng(seed)
-    models, gamma, p1 = reference_models(), REFERENCE_GAMMA, REFERENCE_P1_BAR
-    seq = [(models, gamma, p1)]
+    base = reference_models()
+    seq = [(base, REFERENCE_GAMMA, REFERENCE_P1_BAR)]
     for _ in range(n - 1):
-        models = perturb_models(models, rng)
-        gamma *= 1.0 + 0.02 * rng.standard_normal()
-        p1 += 0.1 * rng.standard_normal()
-        seq.append((models, gamma, p1))
+        seq.append((perturb_models(base, rng),
+                    REFERENCE_GAMMA * (1.0 + 0.02 * rng.standard_normal()),
+                    REFERENCE_P1_BAR + 0.1 * rng.standard_normal()))
     return seq
 
 
@@ -293,9 +299,12 @@ def run_solver_benchmark(repeats: int = 20, quick: bool = False) -> dict:
     for name, res in (("warm", r_warm), ("default", r_def)):
         out[f"{name}_same_k1"] = all(w.k1 == c.k1 for w, c in zip(res, r_cold, strict=True))
         out[f"{name}_objective_rel_diff"] = max(
-            _rel(w.objective, c.objective) for w, c in zip(res, r_cold, strict=True)
+            (_rel(w.objective, c.objective) for w, c in zip(res, r_cold, strict=True)
+             if w.objective is not None and c.objective is not None), default=None
         )
-    out["campaign_k1_star_range"] = [min(r.k1 for r in r_cold), max(r.k1 for r in r_cold)]
+    k1s = [r.k1 for r in r_cold if r.k1 is not None]
+    out["campaign_infeasible"] = len(r_cold) - len(k1s)
+    out["campaign_k1_star_range"] = [min(k1s), max(k1s)] if k1s else None
 
     # A converging campaign (gamma, p1 from wrong guesses): K1* moves between engagements.
     conv = converging_sequence(n_rep, seed=2)
@@ -309,7 +318,8 @@ def run_solver_benchmark(repeats: int = 20, quick: bool = False) -> dict:
     out["converging_default_n_lps_median"] = statistics.median(r.n_lps for r in r_dc[1:])
     out["converging_same_k1"] = all(a.k1 == b.k1 for a, b in zip(r_dc, r_cc, strict=True))
     out["converging_objective_rel_diff"] = max(
-        _rel(a.objective, b.objective) for a, b in zip(r_dc, r_cc, strict=True)
+        (_rel(a.objective, b.objective) for a, b in zip(r_dc, r_cc, strict=True)
+         if a.objective is not None and b.objective is not None), default=None
     )
     out["converging_k1_star"] = [r.k1 for r in r_cc]
     out["default_over_direct"] = out["bisection_default_ms"] / out["bisection_direct_ms"]
@@ -373,6 +383,7 @@ def format_table(results: dict) -> str:
         ("CLARABEL-HIGHS objective rel diff", results.get("objective_rel_diff")),
         ("warm-cold objective rel diff", results.get("warm_objective_rel_diff")),
         ("default-cold objective rel diff", results.get("default_objective_rel_diff")),
+        ("campaign engagements without a feasible K1", results.get("campaign_infeasible")),
         ("same K1* warm / default vs cold",
          f"{results.get('warm_same_k1')} / {results.get('default_same_k1')}"),
         ("converging campaign: default / cold", results.get("converging_default_over_cold")),
