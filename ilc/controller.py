@@ -146,6 +146,17 @@ class ControllerConfig:
         Predicted slip that counts as synchronised for the tail: the model's slow approach
         to zero hangs on a kiss point a little too low, and a last 2 % of slip is closed by
         the clamping ramp with little jerk.
+    holding_pressure_margin_bar : float or None
+        Preloaded piston model (an extension of the paper; None: the paper's model). The
+        piston model's input gets the offset ``v0 = kiss + margin - z_final / gamma``
+        (``piston_offset``), so that it holds at the plates (``z = z_final``) at the slip
+        model's kiss point plus this margin, whatever gamma; gamma (eq. 2) then learns how
+        fast the piston strokes per bar above its preload. Without it the model's holding
+        pressure is ``1/gamma`` itself, which eq. (2) puts wherever the contact *time*
+        fits -- on this bench about 1.5 bar above the real kiss point -- and (1d) slows the
+        piston only there: it touches the plates at nearly p1 and the torque steps (the jerk
+        at contact). Needs ``low_level.piston_offset_allowed`` and a pressure-driven piston
+        model.
     """
 
     command_kind: str = "current"
@@ -173,6 +184,7 @@ class ControllerConfig:
     sync_cut_slip: float = 0.03
     kiss_margin_bar: float = 0.5
     use_measured_s1: bool = True
+    holding_pressure_margin_bar: float | None = None
 
     def __post_init__(self) -> None:
         if self.command_kind not in COMMAND_KINDS:
@@ -188,6 +200,15 @@ class ControllerConfig:
             raise ValueError(f"gamma0 must be > 0, got {self.gamma0!r}")
         if not 0 < self.forgetting <= 1:
             raise ValueError(f"forgetting must be in (0, 1], got {self.forgetting!r}")
+        m = self.holding_pressure_margin_bar
+        if m is not None:
+            if not isinstance(m, int | float) or not math.isfinite(m):
+                raise ValueError(f"holding_pressure_margin_bar must be a finite number or "
+                                 f"None, got {m!r}")
+            if not (self.low_level.piston_offset_allowed
+                    and self.low_level.piston_input == "pressure"):
+                raise ValueError("holding_pressure_margin_bar needs low_level."
+                                 "piston_offset_allowed=True and piston_input='pressure'")
 
     def replace(self, **changes) -> ControllerConfig:
         """A validated copy with some fields changed."""
@@ -389,6 +410,20 @@ class LearningController:
             return math.nan
         return float(fill.y_offset + fill.dc_gain * (u0 - fill.u_offset))
 
+    def piston_offset_bar(self) -> float:
+        """Input offset of the piston model, bar (0: the paper's model).
+
+        With ``holding_pressure_margin_bar``: the slip model's kiss point plus the margin,
+        less the travel ``z_final / gamma`` (0 while there is no kiss-point estimate).
+        """
+        margin = self.config.holding_pressure_margin_bar
+        if margin is None:
+            return 0.0
+        kiss = self.kiss_point_bar()
+        if not math.isfinite(kiss):
+            return 0.0
+        return kiss + margin - self.config.low_level.z_final / self.gamma
+
     def holding_floor_bar(self) -> float:
         """Lowest 1/gamma (the piston model's holding pressure), bar.
 
@@ -491,7 +526,8 @@ class LearningController:
         if self.models is None:
             raise RuntimeError("initialise() the models with a feed-forward engagement first")
         res = self.optimizer.solve(self.models, self.gamma, self.p1_bar,
-                                   s_init=self.slip_at_switch())
+                                   s_init=self.slip_at_switch(),
+                                   piston_offset=self.piston_offset_bar())
         if not res.ok and self._feasible_params is not None \
                 and self._feasible_params != (self.gamma, self.p1_bar):
             # the learning laws moved gamma or p1 where the LP has no answer (e.g. a p1 the
@@ -501,7 +537,8 @@ class LearningController:
                         self.gamma, self.p1_bar, *self._feasible_params)
             self.gamma, self.p1_bar = self._feasible_params
             res = self.optimizer.solve(self.models, self.gamma, self.p1_bar,
-                                       s_init=self.slip_at_switch())
+                                       s_init=self.slip_at_switch(),
+                                       piston_offset=self.piston_offset_bar())
         if not res.ok and self._feasible_estimators is not None:
             # the re-estimated models make the LP infeasible: go back to the models of the
             # last feasible plan (the estimators with their covariances) and log it
@@ -509,7 +546,8 @@ class LearningController:
                         "of the last feasible plan", res.status)
             self.estimators = copy.deepcopy(self._feasible_estimators)
             res = self.optimizer.solve(self.models, self.gamma, self.p1_bar,
-                                       s_init=self.slip_at_switch())
+                                       s_init=self.slip_at_switch(),
+                                       piston_offset=self.piston_offset_bar())
         if res.ok:
             self.last_feasible = res
             self._feasible_params = (self.gamma, self.p1_bar)
@@ -574,7 +612,8 @@ class LearningController:
             self._last_s1 = s1
             timing = contact_timing_error(used.t_start_pred_s, t_start, cfg.laws)
             inv = update_inverse_gamma(1.0 / self.gamma, used.t_start_pred_s, t_start, cfg.laws)
-            floor = self.holding_floor_bar()
+            floor = self.holding_floor_bar() if cfg.holding_pressure_margin_bar is None \
+                else math.nan  # the preloaded model holds at the kiss point whatever gamma
             if math.isfinite(floor) and inv < floor:
                 log.info("1/gamma %.3f bar below the kiss-point floor %.3f bar: clipped",
                          inv, floor)

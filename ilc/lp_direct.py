@@ -23,8 +23,9 @@ block      rows                meaning
                                (z_final + epsilon / 2 pi f_z) / gamma (column bounds)
 ``DU``     k = 1..K-1          u(k) - u(k-1) - d+(k) + d-(k) = 0
 ``SD``     k = K1+1..K-1       (1i) |s(k) - s(k-1)| <= sdot_max Ts
-``LAND``   k = K1+1..K-1       s(k) - (1 - c Ts) s(k-1) >= 0 (exponential landing, with
-                               ``landing_rate_per_s`` c > 0)
+``LAND``   k = K1+1..K-1       s(k) - (1 - c Ts) s(k-1) >= -r Ts (exponential landing, with
+                               ``landing_rate_per_s`` c > 0; at the least slip rate r,
+                               ``landing_min_rate_per_s``, near zero)
 ``SDD``    k = K1+1..K-1       (1i) |s(k) - 2 s(k-1) + s(k-2)| <= sddot_max Ts^2, the
                                slip before K1 on the line from 1 at contact to s_init at K1
                                (with ``slip_limits_from_switch=False`` from K1+2, LP slips
@@ -111,6 +112,9 @@ class LPData:
     u_past, p_past : ndarray
         Commands and pressures before k = 0, chronological (last element is k = -1);
         older samples than given repeat the first element.
+    piston_offset : float
+        Offset v0 of the piston model's input, in its units (bar for the pressure-driven
+        model): ``z(k+1) = a z(k) + (1 - a) gamma (v(k) - v0)``. 0 is the paper's model.
     """
 
     filling: PhaseModel
@@ -121,6 +125,7 @@ class LPData:
     s_init: float
     u_past: np.ndarray
     p_past: np.ndarray
+    piston_offset: float = 0.0
 
     @property
     def orders(self) -> tuple[tuple[int, int, int], ...]:
@@ -190,6 +195,10 @@ class LPStructure:
     """Pressure columns ``[lo, hi)`` of the approach before contact: (1d) extended, the
     piston model's speed at most epsilon there, i.e. p <= hold_factor / gamma."""
     hold_factor: float = 1.0
+    piston_a: float = 0.0
+    """Discrete pole of the piston model."""
+    piston_w: float = 0.0
+    """Pole of the piston model, rad/s."""
     p_cap_cols: tuple[int, int] = (0, 0)
     """Columns ``[lo, hi)`` of the pressures capped at p1 before the switch (empty: none)."""
     _integrality: np.ndarray | None = field(default=None, repr=False)
@@ -384,7 +393,9 @@ class LPStructure:
         col_lower[cs : cs + k2] = 0.0
         col_upper[cs : cs + k2] = 1.0
         col_lower[cz] = col_upper[cz] = 0.0
-        col_lower[cz + 1 : cz + m_c] = 0.0
+        # (1l) on the position; with an input offset the model may dip below 0 while the
+        # pressure is below it (the real piston rests on its stop): bounded at -z_final
+        col_lower[cz + 1 : cz + m_c] = -cfg.z_final if cfg.piston_offset_allowed else 0.0
         col_upper[cz + 1 : cz + m_c] = cfg.z_final
         col_lower[cz + m_c] = col_upper[cz + m_c] = cfg.z_final
         col_lower[cdp:n_col] = 0.0  # d+, d- and the switch slack are >= 0
@@ -402,6 +413,7 @@ class LPStructure:
         row_upper[lo:hi] = cfg.sddot_max_per_s2 * cfg.sample_time_s**2
         if "LAND" in blocks:
             lo2, hi2 = blocks["LAND"]
+            row_lower[lo2:hi2] = -cfg.landing_min_rate_per_s * cfg.sample_time_s
             row_upper[lo2:hi2] = INF
         if soft_switch:
             row_lower[lo] = -INF
@@ -431,6 +443,8 @@ class LPStructure:
             approach_cols=((cp + max(m_c - int(cfg.approach_samples), nk1), cp + m_c)
                            if cfg.piston_input == "pressure" else (0, 0)),
             hold_factor=cfg.z_final + cfg.epsilon_per_s / w,
+            piston_a=a,
+            piston_w=w,
             slip_limits_from_switch=bool(cfg.slip_limits_from_switch),
             p_cap_cols=(cp + m_c, cp + k1) if cfg.cap_pressure_before_switch else (0, 0),
             theta_size=theta_size,
@@ -482,12 +496,19 @@ class LPStructure:
             row_upper[lo] -= c1
             lo, _ = self.blocks["SW"]
             row_lower[lo] -= c1
+        v0 = float(data.piston_offset)
+        if v0 != 0.0:  # the piston model's input offset: z(k+1) - a z(k) - g v(k) = -g v0
+            lo, hi = self.blocks["Z"]
+            row_lower[lo:hi] = row_upper[lo:hi] = -(1.0 - self.piston_a) * data.gamma * v0
+            lo, _ = self.blocks["ZD"]
+            row_upper[lo] += self.piston_w * data.gamma * v0
         col_lower = self.col_lower.copy()
         col_upper = self.col_upper.copy()
         col_lower[self.p1_col] = col_upper[self.p1_col] = data.p1_bar
         lo, hi = self.approach_cols
-        if hi > lo:  # approach: 2 pi f (gamma p - z) <= eps with z <= z_final
-            col_upper[lo:hi] = np.minimum(col_upper[lo:hi], self.hold_factor / data.gamma)
+        if hi > lo:  # approach: 2 pi f (gamma (p - v0) - z) <= eps with z <= z_final
+            col_upper[lo:hi] = np.minimum(col_upper[lo:hi],
+                                          self.hold_factor / data.gamma + v0)
         lo, hi = self.p_cap_cols
         if hi > lo:  # from contact to the switch the pressure builds up to p1, not beyond
             col_upper[lo:hi] = np.minimum(col_upper[lo:hi], data.p1_bar)

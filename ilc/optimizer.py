@@ -142,6 +142,14 @@ class LowLevelConfig:
         sqrt(2 sddot_max ds) (and the lock-up jerk is bounded accordingly). The predicted
         slip then never reaches zero: the controller ends the plan at a small slip and
         clamps the clutch with a rate-limited ramp. 0 turns it off (the paper's LP).
+    landing_min_rate_per_s : float
+        With the landing rows, the slip may always fall at r per second more: the rows
+        read ``s(k) - (1 - c Ts) s(k-1) >= -r Ts``. The landing is then exponential far from
+        zero and linear near it, and the predicted slip reaches zero in finite time at the
+        slip rate r: the clutch locks up with a defined torque surplus (``J w_in r``)
+        instead of creeping in at the kiss point, where the last percent of slip would take
+        a time that hangs on a few mbar. The lock-up jerk grows with r (about
+        ``w_in r`` of output acceleration lost at once). 0: the exponential landing alone.
     switch_jerk_weight : float
         Price of a violation of the slip-acceleration limit across the switch, per unit of
         slip per sample^2 (1e4: violating by the whole limit 0.0012 costs as much as 12
@@ -152,6 +160,12 @@ class LowLevelConfig:
         pulse ends before the predicted contact and the piston creeps into the plates at
         the holding pressure (pressure-driven piston model only; 0: the paper's single
         sample).
+    piston_offset_allowed : bool
+        The piston model may take an input offset v0 (``solve(..., piston_offset=v0)``):
+        ``z(k+1) = a z(k) + (1 - a) gamma (v(k) - v0)``, a return-spring preload below which
+        the piston does not move. The position bound (1l) is then relaxed to
+        ``-z_final <= z`` (the model dips below its stop while the pressure is below v0).
+        False: the paper's model (v0 must be 0).
     cap_pressure_before_switch : bool
         From the contact sample K1-N up to the switch K1 the predicted pressure ramps
         linearly from its value at contact to p1 (and stays below p1): after contact the
@@ -208,9 +222,11 @@ class LowLevelConfig:
     piston_pole_hz: float = 1.0
     piston_input: str = "pressure"
     approach_samples: int = 1
+    piston_offset_allowed: bool = False
     cap_pressure_before_switch: bool = True
     slip_limits_from_switch: bool = True
     landing_rate_per_s: float = 0.0
+    landing_min_rate_per_s: float = 0.0
     switch_jerk_weight: float = 1.0e4
     beta: float = 0.05
     sdot_max_per_s: float = 1.5
@@ -242,7 +258,7 @@ class LowLevelConfig:
         for name in positive:
             if not getattr(self, name) > 0:
                 raise ValueError(f"LowLevelConfig.{name} must be > 0, got {getattr(self, name)}")
-        for name in ("epsilon_per_s", "beta", "landing_rate_per_s"):
+        for name in ("epsilon_per_s", "beta", "landing_rate_per_s", "landing_min_rate_per_s"):
             if getattr(self, name) < 0:
                 raise ValueError(f"LowLevelConfig.{name} must be >= 0, got {getattr(self, name)}")
         for name in ("k2_star", "k1_min", "k1_max", "n_contact", "osqp_max_iter",
@@ -528,6 +544,7 @@ class CvxpyLP:
 
         a, w = self.a, self.w
         gz, gd, p1 = param("gz"), param("gd"), param("p1")
+        zoff, doff = param("zoff"), param("doff")  # gz v0, gd v0 (piston input offset)
         drive = p if cfg.piston_input == "pressure" else u
         lam = np.arange(1, k1 - m_c) / float(k1 - m_c)  # the ramp from contact to the switch
         ts = cfg.sample_time_s
@@ -545,19 +562,21 @@ class CvxpyLP:
             s <= 1,
             z[0] == 0,
             z[m_c] == cfg.z_final,
-            z[1:] == a * z[:-1] + gz * drive[:m_c],
-            gd * drive[m_c] - w * z[m_c] <= cfg.epsilon_per_s,
+            z[1:] == a * z[:-1] + gz * drive[:m_c] - zoff,
+            gd * drive[m_c] - w * z[m_c] <= cfg.epsilon_per_s + doff,
             *([gd * p[max(m_c - cfg.approach_samples, nk1):m_c]
-               <= w * cfg.z_final + cfg.epsilon_per_s]
+               <= w * cfg.z_final + cfg.epsilon_per_s + doff]
               if cfg.piston_input == "pressure" and m_c > max(m_c - cfg.approach_samples, nk1)
               else []),
             cp.abs(cp.diff(s)) <= cfg.sdot_max_per_s * ts,
             cp.abs(s[2:] - 2 * s[1:-1] + s[:-2]) <= cfg.sddot_max_per_s2 * ts**2,
         ]
         if m_c > 1:
-            cons += [z[1:m_c] >= 0, z[1:m_c] <= cfg.z_final]
+            z_low = -cfg.z_final if cfg.piston_offset_allowed else 0.0
+            cons += [z[1:m_c] >= z_low, z[1:m_c] <= cfg.z_final]
         if cfg.landing_rate_per_s > 0:
-            cons += [s[1:] - (1.0 - cfg.landing_rate_per_s * ts) * s[:-1] >= 0]
+            cons += [s[1:] - (1.0 - cfg.landing_rate_per_s * ts) * s[:-1]
+                     >= -cfg.landing_min_rate_per_s * ts]
         if cfg.slip_limits_from_switch:
             # pre-switch slip s(K1-1) (ilc.lp_direct.pre_switch_slip), affine in s_init;
             # the limit across the switch is elastic (slack priced by switch_jerk_weight)
@@ -587,6 +606,8 @@ class CvxpyLP:
             vals[f"r_{tag}"] = rhs[tag]
         vals["gz"] = (1.0 - self.a) * data.gamma
         vals["gd"] = self.w * data.gamma
+        vals["zoff"] = (1.0 - self.a) * data.gamma * data.piston_offset
+        vals["doff"] = self.w * data.gamma * data.piston_offset
         vals["p1"] = data.p1_bar
         vals["s_init"] = data.s_init
         return vals
@@ -693,6 +714,7 @@ class LowLevelOptimizer:
         s_init: float = 0.9,
         u_past=None,
         p_past=None,
+        piston_offset: float = 0.0,
     ) -> LPData:
         """Validate the inputs and return the LP numbers.
 
@@ -703,13 +725,15 @@ class LowLevelOptimizer:
             ``invalid_input``) when an input is refused.
         """
         try:
-            return self._prepare(models, gamma, p1_bar, s_init, u_past, p_past)
+            return self._prepare(models, gamma, p1_bar, s_init, u_past, p_past,
+                                 piston_offset)
         except _Refused as exc:
             err = ValueError(exc.message)
             err.status = exc.status  # type: ignore[attr-defined]
             raise err from None
 
-    def _prepare(self, models, gamma, p1_bar, s_init, u_past, p_past) -> LPData:
+    def _prepare(self, models, gamma, p1_bar, s_init, u_past, p_past,
+                 piston_offset=0.0) -> LPData:
         cfg = self.config
         try:
             m1, m2, ms = models
@@ -728,11 +752,19 @@ class LowLevelOptimizer:
                            f"[{cfg.p_lb_bar}, {cfg.p_ub_bar}]")
         if not 0.0 <= s_init <= 1.0:
             raise _Refused(INVALID_INPUT, f"s_init must be in [0, 1], got {s_init}")
+        if not isinstance(piston_offset, int | float | np.floating | np.integer) \
+                or not math.isfinite(piston_offset):
+            raise _Refused(INVALID_INPUT, f"piston_offset must be a finite number, "
+                           f"got {piston_offset!r}")
+        if piston_offset != 0.0 and not cfg.piston_offset_allowed:
+            raise _Refused(INVALID_INPUT, "piston_offset needs "
+                           "LowLevelConfig.piston_offset_allowed=True")
         return LPData(
             filling=fill, slip_pressure=slipp, slip=slip,
             gamma=float(gamma), p1_bar=float(p1_bar), s_init=float(s_init),
             u_past=_past_array(u_past, fill.u_offset, "u_past"),
             p_past=_past_array(p_past, fill.y_offset, "p_past"),
+            piston_offset=float(piston_offset),
         )
 
     # -- building blocks ------------------------------------------------------------------------
@@ -798,6 +830,7 @@ class LowLevelOptimizer:
         k1_hint: int | None = None,
         solver: str | None = None,
         path: str | None = None,
+        piston_offset: float = 0.0,
     ) -> LowLevelResult:
         """Find K1* and the optimal command.
 
@@ -820,6 +853,10 @@ class LowLevelOptimizer:
             Start of the ``"from_previous"`` search; default: this optimizer's last K1*.
         solver, path : str, optional
             Override the configured solver and path for this call.
+        piston_offset : float
+            Input offset v0 of the piston model (``LowLevelConfig.piston_offset_allowed``),
+            in the units of its input (bar for the pressure-driven model). 0: the paper's
+            model.
 
         Returns
         -------
@@ -847,7 +884,8 @@ class LowLevelOptimizer:
         hint = self._k1_previous if k1_hint is None else int(k1_hint)
         base = dict(solver=solver_name, path=use_path, sample_time_s=cfg.sample_time_s)
         try:
-            data = self._prepare(models, gamma, p1_bar, s_init, u_past, p_past)
+            data = self._prepare(models, gamma, p1_bar, s_init, u_past, p_past,
+                                 piston_offset)
         except _Refused as exc:
             return LowLevelResult(status=exc.status, message=exc.message,
                                   solve_time_s=time.perf_counter() - t0, **base)
@@ -903,6 +941,7 @@ class LowLevelOptimizer:
         p_past=None,
         solver: str | None = None,
         path: str | None = None,
+        piston_offset: float = 0.0,
     ) -> LowLevelResult:
         """Solve the single LP of a given ``k1`` (status ``"infeasible"`` if it has none)."""
         cfg = self.config
@@ -912,7 +951,7 @@ class LowLevelOptimizer:
                                             search="bisection"))
         sub._structures, sub._cvxpy, sub._warm = self._structures, self._cvxpy, self._warm
         res = sub.solve(models, gamma, p1_bar, s_init=s_init, u_past=u_past, p_past=p_past,
-                        solver=solver, path=path)
+                        solver=solver, path=path, piston_offset=piston_offset)
         if res.status == INFEASIBLE_BRACKET:
             res.status = INFEASIBLE
             res.message = f"K1={k1} is infeasible"

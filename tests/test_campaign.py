@@ -191,6 +191,31 @@ def test_commands_stay_inside_the_actuator_range():
         ctl.learn(plan, e.measurement)
 
 
+def test_preloaded_piston_model_holds_at_the_kiss_point():
+    """With holding_pressure_margin_bar the piston model holds at the plates at the slip
+    model's kiss point plus the margin (its input offset is kiss + margin - 1/gamma), and
+    the plan's pressure over the approach stays near there rather than at 1/gamma."""
+    ll = pressure_controller_config().low_level.replace(piston_offset_allowed=True)
+    cfg = pressure_controller_config(low_level=ll, holding_pressure_margin_bar=0.5)
+    with pytest.raises(ValueError, match="piston_offset_allowed"):
+        pressure_controller_config(holding_pressure_margin_bar=0.5)
+    ctl = LearningController(cfg)
+    from experiments.valve import make_pressure_loop
+    bench = make_bench(pressure_loop=make_pressure_loop("compound"))
+    plan = ctl.feedforward_plan()
+    ctl.initialise(plan, bench.engage(plan.command, 0.01, kind="pressure").measurement)
+    kiss = ctl.kiss_point_bar()
+    assert 2.5 < kiss < 3.5  # the bench's kiss point is 3 bar
+    assert ctl.piston_offset_bar() == pytest.approx(kiss + 0.5 - 1.0 / ctl.gamma)
+    plan = ctl.plan()
+    res = plan.result
+    assert res.ok, res.message
+    m_c = res.k1 - ll.n_contact
+    hold = kiss + 0.5 + ll.epsilon_per_s / (2 * np.pi * ll.piston_pole_hz) / ctl.gamma
+    assert res.pressure_bar[m_c - ll.approach_samples : m_c + 1].max() <= hold + 1e-5
+    assert hold < 1.0 / ctl.gamma  # below the paper model's holding pressure
+
+
 @pytest.mark.parametrize("package", ["ilc", "identification"])
 def test_controller_and_estimators_never_import_the_simulator(package):
     """Only plant.interface may be imported: the controller sees what sensors measure."""

@@ -53,7 +53,8 @@ def simulate(model, u: np.ndarray, k_lo: int, k_hi: int, y: np.ndarray, past_y, 
         y[k] = acc
 
 
-def check_prediction(res, models, gamma, p1, cfg: LowLevelConfig, s_init=0.9, tol=1e-6):
+def check_prediction(res, models, gamma, p1, cfg: LowLevelConfig, s_init=0.9, tol=1e-6,
+                     v0=0.0):
     """Every constraint (1b)-(1l) on the returned command and predictions."""
     fill, slip_p, slip_m = models
     u, k1, n_k = res.command, res.k1, res.horizon
@@ -102,13 +103,19 @@ def check_prediction(res, models, gamma, p1, cfg: LowLevelConfig, s_init=0.9, to
     a = math.exp(-2 * math.pi * cfg.piston_pole_hz * ts)
     z = np.zeros(m_c + 1)
     for k in range(m_c):
-        z[k + 1] = a * z[k] + (1 - a) * gamma * v[k]
+        z[k + 1] = a * z[k] + (1 - a) * gamma * (v[k] - v0)
     np.testing.assert_allclose(res.position[: m_c + 1], z, atol=1e-6)
     assert np.all(np.isnan(res.position[m_c + 1 :]))
     assert z[m_c] == pytest.approx(cfg.z_final, abs=1e-6)
-    assert np.all(z >= -tol) and np.all(z <= cfg.z_final + tol)
-    zdot = 2 * math.pi * cfg.piston_pole_hz * (gamma * v[m_c] - z[m_c])
+    z_low = -cfg.z_final if cfg.piston_offset_allowed else 0.0
+    assert np.all(z >= z_low - tol) and np.all(z <= cfg.z_final + tol)
+    w = 2 * math.pi * cfg.piston_pole_hz
+    zdot = w * (gamma * (v[m_c] - v0) - z[m_c])
     assert zdot <= cfg.epsilon_per_s + 1e-5
+    if cfg.piston_input == "pressure":  # the approach samples before contact, too
+        lo = max(m_c - cfg.approach_samples, fill.nk)
+        hold = v0 + (cfg.z_final + cfg.epsilon_per_s / w) / gamma
+        assert np.all(v[lo:m_c] <= hold + 1e-5)
     assert res.t_start_pred_s == pytest.approx(m_c * ts)
     # (1a) the reported objective is the cost of the returned trajectories
     cost = np.sum(sl) + cfg.beta * np.sum(np.abs(np.diff(u))) + cfg.switch_jerk_weight * slack
@@ -164,6 +171,60 @@ def test_constraints_hold_on_returned_predictions(ref_models, ref_result):
     assert cfg.k1_min < ref_result.k1 < cfg.k1_max
     assert ref_result.n_lps <= 1 + math.ceil(math.log2(cfg.k1_max - cfg.k1_min + 1))
     assert ref_result.solve_time_s > 0 and len(ref_result.candidates) == ref_result.n_lps
+
+
+@pytest.mark.parametrize("path,solver", [("direct", "HIGHS"), ("warm", "HIGHS"),
+                                         ("cvxpy", "CLARABEL")])
+def test_preloaded_piston_model(ref_models, ref_result, path, solver):
+    """With an input offset v0 the piston model strokes only on the pressure above v0: the
+    constraints hold with the offset, a positive v0 (a preload) needs a longer fill, and
+    every path gives the same answer."""
+    cfg = LowLevelConfig(piston_offset_allowed=True, path=path, solver=solver)
+    v0 = 0.1 * REFERENCE_P1_BAR
+    res = LowLevelOptimizer(cfg).solve(ref_models, REFERENCE_GAMMA, REFERENCE_P1_BAR,
+                                       piston_offset=v0)
+    assert res.ok, res.message
+    check_prediction(res, ref_models, REFERENCE_GAMMA, REFERENCE_P1_BAR, cfg, v0=v0)
+    assert res.k1 > ref_result.k1  # the preload costs filling time
+    direct = LowLevelOptimizer(cfg.replace(path="direct", solver="HIGHS")).solve(
+        ref_models, REFERENCE_GAMMA, REFERENCE_P1_BAR, piston_offset=v0)
+    assert res.k1 == direct.k1
+    assert res.objective == pytest.approx(direct.objective, rel=1e-6)
+    # the paper's model: v0 = 0 gives the default answer
+    zero = LowLevelOptimizer(cfg).solve(ref_models, REFERENCE_GAMMA, REFERENCE_P1_BAR)
+    assert zero.k1 == ref_result.k1
+    assert zero.objective == pytest.approx(ref_result.objective, rel=1e-6)
+
+
+def test_piston_offset_refused_unless_allowed(ref_models):
+    opt = LowLevelOptimizer(LowLevelConfig(path="direct"))
+    res = opt.solve(ref_models, REFERENCE_GAMMA, REFERENCE_P1_BAR, piston_offset=0.5)
+    assert res.status == "invalid_input" and "piston_offset_allowed" in res.message
+    res = LowLevelOptimizer(LowLevelConfig(path="direct", piston_offset_allowed=True)).solve(
+        ref_models, REFERENCE_GAMMA, REFERENCE_P1_BAR, piston_offset=math.nan)
+    assert res.status == "invalid_input" and "piston_offset" in res.message
+
+
+def test_landing_with_a_least_slip_rate_reaches_zero(ref_models):
+    """The exponential landing never reaches zero; with a least rate r it does, at a slip
+    rate of at most c s + r per second (c the landing rate)."""
+    c, r = 15.0, 0.3
+    base = LowLevelConfig(path="direct", landing_rate_per_s=c)
+    exp_only = LowLevelOptimizer(base).solve(ref_models, REFERENCE_GAMMA, REFERENCE_P1_BAR)
+    assert exp_only.ok and exp_only.synchronisation_index is None
+    cfg = base.replace(landing_min_rate_per_s=r)
+    res = LowLevelOptimizer(cfg).solve(ref_models, REFERENCE_GAMMA, REFERENCE_P1_BAR)
+    assert res.ok and res.synchronisation_index is not None
+    check_prediction(res, ref_models, REFERENCE_GAMMA, REFERENCE_P1_BAR, cfg)
+    sl = res.slip[res.k1:]
+    ts = cfg.sample_time_s
+    fall = sl[:-1] - sl[1:]
+    assert np.all(fall <= (c * sl[:-1] + r) * ts + 1e-7)
+    k = res.synchronisation_index - res.k1
+    assert fall[k - 1] <= (c * sl[k - 1] + r) * ts + 1e-7 and sl[k - 1] < 0.05
+    cl = LowLevelOptimizer(cfg.replace(path="cvxpy", solver="CLARABEL")).solve(
+        ref_models, REFERENCE_GAMMA, REFERENCE_P1_BAR)
+    assert cl.k1 == res.k1 and cl.objective == pytest.approx(res.objective, rel=1e-6)
 
 
 def test_slip_reaches_zero_inside_horizon(ref_result):
