@@ -136,6 +136,10 @@ class ControllerConfig:
         ``tail_hold_s`` to clamp the locked clutch, s. The rate
         sets the jerk on a slip that is not quite closed yet: about 21 rad/s^3 per bar/s at
         8.4 kg m2, so 1.5 A/s (25 bar/s) stays below the comfort limit.
+    tail_level : float or None
+        Command the clamping ramp goes to, command units (None: the upper bound u_ub). A
+        locked clutch needs only its static torque capacity; a lower clamp ends the ramp,
+        and its jerk on a slip not quite closed, sooner.
     use_measured_s1 : bool
         Start the LP's slip phase from the slip measured at K1* last time rather than from
         the target s1* (see ``slip_at_switch``).
@@ -181,6 +185,7 @@ class ControllerConfig:
     tail_dwell_s: float = 0.08
     tail_hold_s: float = 0.2
     tail_margin_s: float = 0.02
+    tail_level: float | None = None
     sync_cut_slip: float = 0.03
     kiss_margin_bar: float = 0.5
     use_measured_s1: bool = True
@@ -200,6 +205,12 @@ class ControllerConfig:
             raise ValueError(f"gamma0 must be > 0, got {self.gamma0!r}")
         if not 0 < self.forgetting <= 1:
             raise ValueError(f"forgetting must be in (0, 1], got {self.forgetting!r}")
+        lvl = self.tail_level
+        if lvl is not None and not (isinstance(lvl, int | float) and math.isfinite(lvl)
+                                    and self.low_level.u_lb < lvl <= self.low_level.u_ub):
+            raise ValueError(f"tail_level must be a number in (u_lb, u_ub] = "
+                             f"({self.low_level.u_lb}, {self.low_level.u_ub}] or None, "
+                             f"got {lvl!r}")
         m = self.holding_pressure_margin_bar
         if m is not None:
             if not isinstance(m, int | float) or not math.isfinite(m):
@@ -271,18 +282,21 @@ class LearnReport:
 def pressure_controller_config(**changes) -> ControllerConfig:
     """The default controller for a pressure command (an inner pressure loop on the bench).
 
-    The command is bounded to 0-12 bar: while the piston
-    strokes, the valve's flow limit holds the pressure near 10-12 bar whatever the target,
-    and a target the loop can follow keeps the command-to-pressure models linear (a 20 bar
-    fill target saturates the loop and the LP then exploits the mis-fitted model). The
-    feed-forward engagement is :data:`PRESSURE_FEEDFORWARD`; the |du| weight is per bar.
+    The command is bounded to 0-16 bar, and to 8 bar before the predicted contact: while the
+    piston strokes, the valve's flow limit holds the pressure near 10-12 bar whatever the
+    target, and a fill target the loop can follow keeps the command-to-pressure models
+    linear (a 20 bar fill target saturates the loop and the LP then exploits the mis-fitted
+    model). In the slip phase the full 16 bar lets a heavy load (28.6 kg m2, torque-limited
+    at 12 bar) synchronise about 0.17 s sooner. The clamping ramp after synchronisation goes
+    to 12 bar (``tail_level``), which holds the locked clutch. The feed-forward engagement
+    is :data:`PRESSURE_FEEDFORWARD`; the |du| weight is per bar.
     """
     cfg = ControllerConfig(
         command_kind="pressure",
-        low_level=LowLevelConfig(u_lb=0.0, u_ub=12.0, u_fill_max=8.0, beta=0.1,
+        low_level=LowLevelConfig(u_lb=0.0, u_ub=16.0, u_fill_max=8.0, beta=0.1,
                                  sddot_max_per_s2=8.0, landing_rate_per_s=15.0,
                                  piston_pole_hz=1.5),
-        feedforward=PRESSURE_FEEDFORWARD, tail_rate_per_s=25.0)
+        feedforward=PRESSURE_FEEDFORWARD, tail_rate_per_s=25.0, tail_level=12.0)
     return cfg.replace(**changes) if changes else cfg
 
 
@@ -480,9 +494,10 @@ class LearningController:
         """
         cfg = self.config
         ts = self.sample_time_s
-        top = cfg.low_level.u_ub
+        top = cfg.low_level.u_ub if cfg.tail_level is None else cfg.tail_level
         if sync_index is not None:
             command = command[:self.lp_samples(command.size, sync_index)]
+        top = max(top, float(command[-1]))  # never drop a clutch that may still slip
         n_ramp = max(int(math.ceil(max(top - command[-1], 0.0) / (cfg.tail_rate_per_s * ts))), 1)
         dwell = np.full(int(round(cfg.tail_dwell_s / ts)), command[-1])
         ramp = np.linspace(command[-1], top, n_ramp + 1)[1:]

@@ -191,6 +191,22 @@ def test_commands_stay_inside_the_actuator_range():
         ctl.learn(plan, e.measurement)
 
 
+def test_clamping_tail_goes_to_its_level_and_never_drops_a_slipping_clutch():
+    cfg = pressure_controller_config()
+    ctl = LearningController(cfg)
+    ts = ctl.sample_time_s
+    low = ctl.with_tail(np.full(50, 4.0))
+    assert low[-1] == cfg.tail_level == 12.0 and low.max() == 12.0
+    n_dwell = int(round(cfg.tail_dwell_s / ts))
+    np.testing.assert_array_equal(low[50:50 + n_dwell], 4.0)
+    ramp = np.diff(low[50 + n_dwell - 1:])
+    assert ramp.max() <= cfg.tail_rate_per_s * ts + 1e-12  # rate-limited clamp
+    high = ctl.with_tail(np.full(50, 14.0))  # still at 14 bar when the plan ends
+    assert high.min() == 14.0 and high.max() <= cfg.low_level.u_ub
+    with pytest.raises(ValueError, match="tail_level"):
+        pressure_controller_config(tail_level=20.0)
+
+
 def test_preloaded_piston_model_holds_at_the_kiss_point():
     """With holding_pressure_margin_bar the piston model holds at the plates at the slip
     model's kiss point plus the margin (its input offset is kiss + margin - 1/gamma), and
