@@ -150,6 +150,14 @@ class ControllerConfig:
         Predicted slip that counts as synchronised for the tail: the model's slow approach
         to zero hangs on a kiss point a little too low, and a last 2 % of slip is closed by
         the clamping ramp with little jerk.
+    contact_pressure_margin_bar : float or None
+        The LP's pressure at the predicted contact K1-N is at most the slip model's kiss
+        point plus this margin, bar (None: no bound, the paper's LP). The fill still
+        brings the piston model to the plates at 1/gamma, but the pressure the plates meet,
+        from which the ramp to p1 starts, is near the kiss point: where the piston touches
+        at nearly p1 (1/gamma and p1 are both about 1.5 bar above the real kiss point here)
+        the flow that was stroking it stops at once, the chamber pressure jumps by the
+        line's pressure drop and the torque steps (the jerk at contact).
     holding_pressure_margin_bar : float or None
         Preloaded piston model (an extension of the paper; None: the paper's model). The
         piston model's input gets the offset ``v0 = kiss + margin - z_final / gamma``
@@ -190,6 +198,7 @@ class ControllerConfig:
     kiss_margin_bar: float = 0.5
     use_measured_s1: bool = True
     holding_pressure_margin_bar: float | None = None
+    contact_pressure_margin_bar: float | None = None
 
     def __post_init__(self) -> None:
         if self.command_kind not in COMMAND_KINDS:
@@ -211,6 +220,10 @@ class ControllerConfig:
             raise ValueError(f"tail_level must be a number in (u_lb, u_ub] = "
                              f"({self.low_level.u_lb}, {self.low_level.u_ub}] or None, "
                              f"got {lvl!r}")
+        m = self.contact_pressure_margin_bar
+        if m is not None and (not isinstance(m, int | float) or not math.isfinite(m)):
+            raise ValueError(f"contact_pressure_margin_bar must be a finite number or None, "
+                             f"got {m!r}")
         m = self.holding_pressure_margin_bar
         if m is not None:
             if not isinstance(m, int | float) or not math.isfinite(m):
@@ -424,6 +437,17 @@ class LearningController:
             return math.nan
         return float(fill.y_offset + fill.dc_gain * (u0 - fill.u_offset))
 
+    def contact_pressure_bar(self) -> float | None:
+        """Bound of the LP's pressure at the predicted contact, bar (None: no bound):
+        the slip model's kiss point plus ``contact_pressure_margin_bar``."""
+        margin = self.config.contact_pressure_margin_bar
+        if margin is None:
+            return None
+        kiss = self.kiss_point_bar()
+        if not math.isfinite(kiss):
+            return None
+        return max(kiss + margin, self.config.low_level.p_lb_bar + 0.1)
+
     def piston_offset_bar(self) -> float:
         """Input offset of the piston model, bar (0: the paper's model).
 
@@ -542,7 +566,8 @@ class LearningController:
             raise RuntimeError("initialise() the models with a feed-forward engagement first")
         res = self.optimizer.solve(self.models, self.gamma, self.p1_bar,
                                    s_init=self.slip_at_switch(),
-                                   piston_offset=self.piston_offset_bar())
+                                   piston_offset=self.piston_offset_bar(),
+                                   p_contact_max_bar=self.contact_pressure_bar())
         if not res.ok and self._feasible_params is not None \
                 and self._feasible_params != (self.gamma, self.p1_bar):
             # the learning laws moved gamma or p1 where the LP has no answer (e.g. a p1 the
@@ -553,7 +578,8 @@ class LearningController:
             self.gamma, self.p1_bar = self._feasible_params
             res = self.optimizer.solve(self.models, self.gamma, self.p1_bar,
                                        s_init=self.slip_at_switch(),
-                                       piston_offset=self.piston_offset_bar())
+                                       piston_offset=self.piston_offset_bar(),
+                                       p_contact_max_bar=self.contact_pressure_bar())
         if not res.ok and self._feasible_estimators is not None:
             # the re-estimated models make the LP infeasible: go back to the models of the
             # last feasible plan (the estimators with their covariances) and log it
@@ -562,7 +588,8 @@ class LearningController:
             self.estimators = copy.deepcopy(self._feasible_estimators)
             res = self.optimizer.solve(self.models, self.gamma, self.p1_bar,
                                        s_init=self.slip_at_switch(),
-                                       piston_offset=self.piston_offset_bar())
+                                       piston_offset=self.piston_offset_bar(),
+                                       p_contact_max_bar=self.contact_pressure_bar())
         if res.ok:
             self.last_feasible = res
             self._feasible_params = (self.gamma, self.p1_bar)

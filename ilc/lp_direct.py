@@ -115,6 +115,9 @@ class LPData:
     piston_offset : float
         Offset v0 of the piston model's input, in its units (bar for the pressure-driven
         model): ``z(k+1) = a z(k) + (1 - a) gamma (v(k) - v0)``. 0 is the paper's model.
+    p_contact_max_bar : float
+        Upper bound of the predicted pressure at the contact sample K1-N, bar (``inf``:
+        none); the ramp to p1 starts there.
     """
 
     filling: PhaseModel
@@ -126,6 +129,7 @@ class LPData:
     u_past: np.ndarray
     p_past: np.ndarray
     piston_offset: float = 0.0
+    p_contact_max_bar: float = math.inf
 
     @property
     def orders(self) -> tuple[tuple[int, int, int], ...]:
@@ -195,6 +199,8 @@ class LPStructure:
     """Pressure columns ``[lo, hi)`` of the approach before contact: (1d) extended, the
     piston model's speed at most epsilon there, i.e. p <= hold_factor / gamma."""
     hold_factor: float = 1.0
+    contact_col: int = -1
+    """Pressure column of the contact sample K1-N."""
     piston_a: float = 0.0
     """Discrete pole of the piston model."""
     piston_w: float = 0.0
@@ -445,6 +451,7 @@ class LPStructure:
             hold_factor=cfg.z_final + cfg.epsilon_per_s / w,
             piston_a=a,
             piston_w=w,
+            contact_col=cp + m_c,
             slip_limits_from_switch=bool(cfg.slip_limits_from_switch),
             p_cap_cols=(cp + m_c, cp + k1) if cfg.cap_pressure_before_switch else (0, 0),
             theta_size=theta_size,
@@ -509,6 +516,9 @@ class LPStructure:
         if hi > lo:  # approach: 2 pi f (gamma (p - v0) - z) <= eps with z <= z_final
             col_upper[lo:hi] = np.minimum(col_upper[lo:hi],
                                           self.hold_factor / data.gamma + v0)
+        if math.isfinite(data.p_contact_max_bar):  # the pressure the plates are met with
+            c = self.contact_col
+            col_upper[c] = min(col_upper[c], data.p_contact_max_bar)
         lo, hi = self.p_cap_cols
         if hi > lo:  # from contact to the switch the pressure builds up to p1, not beyond
             col_upper[lo:hi] = np.minimum(col_upper[lo:hi], data.p1_bar)

@@ -494,6 +494,7 @@ class CvxpyLP:
         self.k1 = k1
         self.a = math.exp(-2.0 * math.pi * cfg.piston_pole_hz * cfg.sample_time_s)
         self.w = 2.0 * math.pi * cfg.piston_pole_hz
+        self.p_ub_bar = float(cfg.p_ub_bar)
         self.constant = constants is not None
         self.params: dict[str, cp.Parameter] = {}
         values: dict[str, object] = {}
@@ -562,6 +563,7 @@ class CvxpyLP:
             s <= 1,
             z[0] == 0,
             z[m_c] == cfg.z_final,
+            p[m_c] <= param("p_contact"),
             z[1:] == a * z[:-1] + gz * drive[:m_c] - zoff,
             gd * drive[m_c] - w * z[m_c] <= cfg.epsilon_per_s + doff,
             *([gd * p[max(m_c - cfg.approach_samples, nk1):m_c]
@@ -606,6 +608,7 @@ class CvxpyLP:
             vals[f"r_{tag}"] = rhs[tag]
         vals["gz"] = (1.0 - self.a) * data.gamma
         vals["gd"] = self.w * data.gamma
+        vals["p_contact"] = min(data.p_contact_max_bar, self.p_ub_bar)
         vals["zoff"] = (1.0 - self.a) * data.gamma * data.piston_offset
         vals["doff"] = self.w * data.gamma * data.piston_offset
         vals["p1"] = data.p1_bar
@@ -715,6 +718,7 @@ class LowLevelOptimizer:
         u_past=None,
         p_past=None,
         piston_offset: float = 0.0,
+        p_contact_max_bar: float | None = None,
     ) -> LPData:
         """Validate the inputs and return the LP numbers.
 
@@ -726,14 +730,14 @@ class LowLevelOptimizer:
         """
         try:
             return self._prepare(models, gamma, p1_bar, s_init, u_past, p_past,
-                                 piston_offset)
+                                 piston_offset, p_contact_max_bar)
         except _Refused as exc:
             err = ValueError(exc.message)
             err.status = exc.status  # type: ignore[attr-defined]
             raise err from None
 
     def _prepare(self, models, gamma, p1_bar, s_init, u_past, p_past,
-                 piston_offset=0.0) -> LPData:
+                 piston_offset=0.0, p_contact_max_bar=None) -> LPData:
         cfg = self.config
         try:
             m1, m2, ms = models
@@ -759,12 +763,18 @@ class LowLevelOptimizer:
         if piston_offset != 0.0 and not cfg.piston_offset_allowed:
             raise _Refused(INVALID_INPUT, "piston_offset needs "
                            "LowLevelConfig.piston_offset_allowed=True")
+        p_contact = math.inf if p_contact_max_bar is None else p_contact_max_bar
+        if not isinstance(p_contact, int | float | np.floating | np.integer) \
+                or math.isnan(p_contact) or not p_contact > cfg.p_lb_bar:
+            raise _Refused(INVALID_INPUT, f"p_contact_max_bar must be a number above "
+                           f"p_lb_bar={cfg.p_lb_bar} (or None), got {p_contact_max_bar!r}")
         return LPData(
             filling=fill, slip_pressure=slipp, slip=slip,
             gamma=float(gamma), p1_bar=float(p1_bar), s_init=float(s_init),
             u_past=_past_array(u_past, fill.u_offset, "u_past"),
             p_past=_past_array(p_past, fill.y_offset, "p_past"),
             piston_offset=float(piston_offset),
+            p_contact_max_bar=float(p_contact),
         )
 
     # -- building blocks ------------------------------------------------------------------------
@@ -831,6 +841,7 @@ class LowLevelOptimizer:
         solver: str | None = None,
         path: str | None = None,
         piston_offset: float = 0.0,
+        p_contact_max_bar: float | None = None,
     ) -> LowLevelResult:
         """Find K1* and the optimal command.
 
@@ -857,6 +868,11 @@ class LowLevelOptimizer:
             Input offset v0 of the piston model (``LowLevelConfig.piston_offset_allowed``),
             in the units of its input (bar for the pressure-driven model). 0: the paper's
             model.
+        p_contact_max_bar : float, optional
+            Upper bound of the predicted pressure at the contact sample K1-N, bar (None:
+            none; an extension of the paper). The piston model needs at least 1/gamma at
+            K1-N-1 to arrive, but the pressure the plates meet can be lower: the ramp to p1
+            (``cap_pressure_before_switch``) then starts there.
 
         Returns
         -------
@@ -885,7 +901,7 @@ class LowLevelOptimizer:
         base = dict(solver=solver_name, path=use_path, sample_time_s=cfg.sample_time_s)
         try:
             data = self._prepare(models, gamma, p1_bar, s_init, u_past, p_past,
-                                 piston_offset)
+                                 piston_offset, p_contact_max_bar)
         except _Refused as exc:
             return LowLevelResult(status=exc.status, message=exc.message,
                                   solve_time_s=time.perf_counter() - t0, **base)
@@ -942,6 +958,7 @@ class LowLevelOptimizer:
         solver: str | None = None,
         path: str | None = None,
         piston_offset: float = 0.0,
+        p_contact_max_bar: float | None = None,
     ) -> LowLevelResult:
         """Solve the single LP of a given ``k1`` (status ``"infeasible"`` if it has none)."""
         cfg = self.config
@@ -951,7 +968,8 @@ class LowLevelOptimizer:
                                             search="bisection"))
         sub._structures, sub._cvxpy, sub._warm = self._structures, self._cvxpy, self._warm
         res = sub.solve(models, gamma, p1_bar, s_init=s_init, u_past=u_past, p_past=p_past,
-                        solver=solver, path=path, piston_offset=piston_offset)
+                        solver=solver, path=path, piston_offset=piston_offset,
+                        p_contact_max_bar=p_contact_max_bar)
         if res.status == INFEASIBLE_BRACKET:
             res.status = INFEASIBLE
             res.message = f"K1={k1} is infeasible"

@@ -207,6 +207,24 @@ def test_clamping_tail_goes_to_its_level_and_never_drops_a_slipping_clutch():
         pressure_controller_config(tail_level=20.0)
 
 
+def test_contact_pressure_bound_from_the_kiss_point():
+    cfg = pressure_controller_config(contact_pressure_margin_bar=0.8)
+    ctl = LearningController(cfg)
+    assert ctl.contact_pressure_bar() is None  # no slip model yet
+    assert LearningController(pressure_controller_config()).contact_pressure_bar() is None
+    from experiments.valve import make_pressure_loop
+    bench = make_bench(pressure_loop=make_pressure_loop("compound"))
+    plan = ctl.feedforward_plan()
+    ctl.initialise(plan, bench.engage(plan.command, 0.01, kind="pressure").measurement)
+    cap = ctl.contact_pressure_bar()
+    assert cap == pytest.approx(ctl.kiss_point_bar() + 0.8)
+    res = ctl.plan().result
+    assert res.ok, res.message
+    assert res.pressure_bar[res.k1 - cfg.low_level.n_contact] <= cap + 1e-6
+    with pytest.raises(ValueError, match="contact_pressure_margin_bar"):
+        pressure_controller_config(contact_pressure_margin_bar=math.nan)
+
+
 def test_preloaded_piston_model_holds_at_the_kiss_point():
     """With holding_pressure_margin_bar the piston model holds at the plates at the slip
     model's kiss point plus the margin (its input offset is kiss + margin - 1/gamma), and

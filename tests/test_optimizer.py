@@ -196,6 +196,31 @@ def test_preloaded_piston_model(ref_models, ref_result, path, solver):
     assert zero.objective == pytest.approx(ref_result.objective, rel=1e-6)
 
 
+@pytest.mark.parametrize("path,solver", [("direct", "HIGHS"), ("warm", "HIGHS"),
+                                         ("cvxpy", "CLARABEL")])
+def test_contact_pressure_bound(ref_models, ref_result, path, solver):
+    """A bound on the pressure at the contact sample K1-N holds there only: the approach
+    before it still reaches 1/gamma (the piston model must arrive), the ramp to p1 starts
+    from the bound, and every path gives the same answer."""
+    cfg = LowLevelConfig(path=path, solver=solver)
+    m_c0 = ref_result.k1 - cfg.n_contact
+    cap = ref_result.pressure_bar[m_c0] - 0.5
+    res = LowLevelOptimizer(cfg).solve(ref_models, REFERENCE_GAMMA, REFERENCE_P1_BAR,
+                                       p_contact_max_bar=cap)
+    assert res.ok, res.message
+    check_prediction(res, ref_models, REFERENCE_GAMMA, REFERENCE_P1_BAR, cfg)
+    m_c = res.k1 - cfg.n_contact
+    assert res.pressure_bar[m_c] <= cap + 1e-6
+    assert res.pressure_bar[m_c - 1] >= 1.0 / REFERENCE_GAMMA - 1e-6
+    direct = LowLevelOptimizer(cfg.replace(path="direct", solver="HIGHS")).solve(
+        ref_models, REFERENCE_GAMMA, REFERENCE_P1_BAR, p_contact_max_bar=cap)
+    assert res.k1 == direct.k1
+    assert res.objective == pytest.approx(direct.objective, rel=1e-6)
+    bad = LowLevelOptimizer(cfg).solve(ref_models, REFERENCE_GAMMA, REFERENCE_P1_BAR,
+                                       p_contact_max_bar=-1.0)
+    assert bad.status == "invalid_input" and "p_contact_max_bar" in bad.message
+
+
 def test_piston_offset_refused_unless_allowed(ref_models):
     opt = LowLevelOptimizer(LowLevelConfig(path="direct"))
     res = opt.solve(ref_models, REFERENCE_GAMMA, REFERENCE_P1_BAR, piston_offset=0.5)
