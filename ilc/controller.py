@@ -564,10 +564,19 @@ class LearningController:
         """
         if self.models is None:
             raise RuntimeError("initialise() the models with a feed-forward engagement first")
+        cap = self.contact_pressure_bar()
         res = self.optimizer.solve(self.models, self.gamma, self.p1_bar,
                                    s_init=self.slip_at_switch(),
                                    piston_offset=self.piston_offset_bar(),
-                                   p_contact_max_bar=self.contact_pressure_bar())
+                                   p_contact_max_bar=cap)
+        if not res.ok and cap is not None:
+            # the contact-pressure bound is a preference: the pressure models may not
+            # drop from the holding pressure 1/gamma to it within one sample
+            log.info("low level: %s with the contact-pressure bound %.2f bar; solved "
+                     "without it", res.status, cap)
+            res = self.optimizer.solve(self.models, self.gamma, self.p1_bar,
+                                       s_init=self.slip_at_switch(),
+                                       piston_offset=self.piston_offset_bar())
         if not res.ok and self._feasible_params is not None \
                 and self._feasible_params != (self.gamma, self.p1_bar):
             # the learning laws moved gamma or p1 where the LP has no answer (e.g. a p1 the

@@ -221,6 +221,12 @@ def test_contact_pressure_bound_from_the_kiss_point():
     res = ctl.plan().result
     assert res.ok, res.message
     assert res.pressure_bar[res.k1 - cfg.low_level.n_contact] <= cap + 1e-6
+    # a bound the pressure models cannot reach from 1/gamma in one sample: the plan is
+    # made without it rather than not at all
+    ctl.config = ctl.config.replace(contact_pressure_margin_bar=-2.5)
+    res = ctl.plan().result
+    assert res.ok, res.message
+    assert res.pressure_bar[res.k1 - cfg.low_level.n_contact] > ctl.contact_pressure_bar()
     with pytest.raises(ValueError, match="contact_pressure_margin_bar"):
         pressure_controller_config(contact_pressure_margin_bar=math.nan)
 
