@@ -555,6 +555,23 @@ class LearningController:
                       cfg.low_level.u_ub)
         return Plan(result=None, used=None, command=cmd)
 
+    def _solve(self) -> LowLevelResult:
+        """One low-level solve with the current models, gamma and p1.
+
+        The contact-pressure bound is a preference: if the LP has no feasible K1 with it
+        (the pressure models may not fall from the holding pressure 1/gamma to it within
+        one sample) the plan is made without it.
+        """
+        args = dict(s_init=self.slip_at_switch(), piston_offset=self.piston_offset_bar())
+        cap = self.contact_pressure_bar()
+        res = self.optimizer.solve(self.models, self.gamma, self.p1_bar, **args,
+                                   p_contact_max_bar=cap)
+        if not res.ok and cap is not None:
+            log.info("low level: %s with the contact-pressure bound %.2f bar; solved "
+                     "without it", res.status, cap)
+            res = self.optimizer.solve(self.models, self.gamma, self.p1_bar, **args)
+        return res
+
     def plan(self) -> Plan:
         """Optimize the next command (bisection over K1, one LP per candidate).
 
@@ -564,19 +581,7 @@ class LearningController:
         """
         if self.models is None:
             raise RuntimeError("initialise() the models with a feed-forward engagement first")
-        cap = self.contact_pressure_bar()
-        res = self.optimizer.solve(self.models, self.gamma, self.p1_bar,
-                                   s_init=self.slip_at_switch(),
-                                   piston_offset=self.piston_offset_bar(),
-                                   p_contact_max_bar=cap)
-        if not res.ok and cap is not None:
-            # the contact-pressure bound is a preference: the pressure models may not
-            # drop from the holding pressure 1/gamma to it within one sample
-            log.info("low level: %s with the contact-pressure bound %.2f bar; solved "
-                     "without it", res.status, cap)
-            res = self.optimizer.solve(self.models, self.gamma, self.p1_bar,
-                                       s_init=self.slip_at_switch(),
-                                       piston_offset=self.piston_offset_bar())
+        res = self._solve()
         if not res.ok and self._feasible_params is not None \
                 and self._feasible_params != (self.gamma, self.p1_bar):
             # the learning laws moved gamma or p1 where the LP has no answer (e.g. a p1 the
@@ -585,20 +590,14 @@ class LearningController:
                         "last feasible gamma=%.4g, p1=%.3g bar", res.status, res.message,
                         self.gamma, self.p1_bar, *self._feasible_params)
             self.gamma, self.p1_bar = self._feasible_params
-            res = self.optimizer.solve(self.models, self.gamma, self.p1_bar,
-                                       s_init=self.slip_at_switch(),
-                                       piston_offset=self.piston_offset_bar(),
-                                       p_contact_max_bar=self.contact_pressure_bar())
+            res = self._solve()
         if not res.ok and self._feasible_estimators is not None:
             # the re-estimated models make the LP infeasible: go back to the models of the
             # last feasible plan (the estimators with their covariances) and log it
             log.warning("low level: %s with the re-estimated models; reverting to the models "
                         "of the last feasible plan", res.status)
             self.estimators = copy.deepcopy(self._feasible_estimators)
-            res = self.optimizer.solve(self.models, self.gamma, self.p1_bar,
-                                       s_init=self.slip_at_switch(),
-                                       piston_offset=self.piston_offset_bar(),
-                                       p_contact_max_bar=self.contact_pressure_bar())
+            res = self._solve()
         if res.ok:
             self.last_feasible = res
             self._feasible_params = (self.gamma, self.p1_bar)
