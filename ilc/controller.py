@@ -301,15 +301,20 @@ def pressure_controller_config(**changes) -> ControllerConfig:
     linear (a 20 bar fill target saturates the loop and the LP then exploits the mis-fitted
     model). In the slip phase the full 16 bar lets a heavy load (28.6 kg m2, torque-limited
     at 12 bar) synchronise about 0.17 s sooner. The clamping ramp after synchronisation goes
-    to 12 bar (``tail_level``), which holds the locked clutch. The feed-forward engagement
+    to 12 bar (``tail_level``), which holds the locked clutch. The pressure the plates meet
+    at the predicted contact is at most the slip model's kiss point plus 1 bar
+    (``contact_pressure_margin_bar``): without it the piston touches at nearly p1 and the
+    torque steps. With that bound the slip rate may be 2.5 /s (the jerk is bounded by the
+    slip acceleration; 1.5 /s cost about 0.1 s at 8.4 kg m2). The feed-forward engagement
     is :data:`PRESSURE_FEEDFORWARD`; the |du| weight is per bar.
     """
     cfg = ControllerConfig(
         command_kind="pressure",
         low_level=LowLevelConfig(u_lb=0.0, u_ub=16.0, u_fill_max=8.0, beta=0.1,
-                                 sddot_max_per_s2=8.0, landing_rate_per_s=15.0,
-                                 piston_pole_hz=1.5),
-        feedforward=PRESSURE_FEEDFORWARD, tail_rate_per_s=25.0, tail_level=12.0)
+                                 sdot_max_per_s=2.5, sddot_max_per_s2=8.0,
+                                 landing_rate_per_s=15.0, piston_pole_hz=1.5),
+        feedforward=PRESSURE_FEEDFORWARD, tail_rate_per_s=25.0, tail_level=12.0,
+        contact_pressure_margin_bar=1.0)
     return cfg.replace(**changes) if changes else cfg
 
 
