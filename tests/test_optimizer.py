@@ -3,23 +3,14 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 
 import numpy as np
 import pytest
 
 from benchmarks.solver import REFERENCE_GAMMA, REFERENCE_P1_BAR, campaign_sequence
+from benchmarks.solver import ExampleModel as Model
 from benchmarks.solver import reference_models as _reference_models
 from ilc.optimizer import LowLevelConfig, LowLevelOptimizer, ModelSet
-
-
-@dataclass
-class Model:
-    b: np.ndarray
-    f: np.ndarray
-    nk: int = 1
-    u_offset: float = 0.0
-    y_offset: float = 0.0
 
 
 @pytest.fixture(scope="module")
