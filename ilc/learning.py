@@ -310,3 +310,38 @@ def slip_at(t_s: np.ndarray, slip: np.ndarray, time_s: float, half_window_s: flo
     s = np.asarray(slip, dtype=float)
     sel = (t >= time_s - half_window_s) & (t <= time_s + half_window_s) & np.isfinite(s)
     return float(np.mean(s[sel])) if sel.any() else math.nan
+
+
+def crossing_time(t_s: np.ndarray, slip: np.ndarray, level: float, after_s: float = 0.0
+                  ) -> float:
+    """When the slip falls below ``level`` for good after ``after_s``, s (interpolated).
+
+    The last downward crossing of ``level`` after ``after_s``: the first sample from which
+    the slip stays at or below it, with the time interpolated linearly between that sample
+    and the one before. NaN if the slip is still above ``level`` at the end of the record
+    (or never was above it after ``after_s``). NaN samples count as above.
+
+    Parameters
+    ----------
+    t_s, slip : array_like
+        Sample times, s, and the normalised slip at them (measured or predicted).
+    level : float
+        Slip level (dimensionless), e.g. the synchronisation threshold.
+    after_s : float
+        Only the record from this time on is searched, s.
+    """
+    t = np.asarray(t_s, dtype=float)
+    s = np.nan_to_num(np.asarray(slip, dtype=float), nan=np.inf)
+    sel = np.flatnonzero(t >= after_s)
+    if sel.size == 0:
+        return math.nan
+    t, s = t[sel], s[sel]
+    above = np.flatnonzero(s > level)
+    if above.size == 0 or above[-1] == s.size - 1:
+        return math.nan
+    k = int(above[-1])
+    s0, s1 = s[k], s[k + 1]
+    if not math.isfinite(s0):
+        return float(t[k + 1])
+    frac = (s0 - level) / (s0 - s1) if s0 != s1 else 1.0
+    return float(t[k] + frac * (t[k + 1] - t[k]))

@@ -256,6 +256,66 @@ def test_preloaded_piston_model_holds_at_the_kiss_point():
     assert hold < 1.0 / ctl.gamma  # below the paper model's holding pressure
 
 
+def _initialised(cfg):
+    from experiments.valve import make_pressure_loop
+    bench = make_bench(pressure_loop=make_pressure_loop("compound"))
+    ctl = LearningController(cfg)
+    plan = ctl.feedforward_plan()
+    ctl.initialise(plan, bench.engage(plan.command, 0.01, kind="pressure").measurement)
+    return ctl, bench
+
+
+def test_model_dead_band_keeps_models_and_repeats_the_plan():
+    """An engagement whose slip crossed sync_cut_slip within model_dead_band_s of the
+    prediction leaves the three models and the LP's start slip as they were: re-planned
+    with the same gamma and p1, the command is the same."""
+    with pytest.raises(ValueError, match="model_dead_band_s"):
+        pressure_controller_config(model_dead_band_s=-0.01)
+    with pytest.raises(ValueError, match="model_dead_band_s"):
+        pressure_controller_config(model_dead_band_s=math.nan)
+    ctl, bench = _initialised(pressure_controller_config(model_dead_band_s=10.0))
+    plan = ctl.plan()
+    models = [m.f.copy() for m in ctl.models] + [m.b.copy() for m in ctl.models]
+    gamma, p1 = ctl.gamma, ctl.p1_bar
+    report = ctl.learn(plan, bench.engage(plan.command, 0.01, kind="pressure").measurement)
+    assert report.model_updates["all"].startswith("kept: slip 0.03 crossed")
+    for before, now in zip(models, [m.f for m in ctl.models] + [m.b for m in ctl.models],
+                           strict=True):
+        np.testing.assert_array_equal(before, now)
+    ctl.gamma, ctl.p1_bar = gamma, p1
+    np.testing.assert_allclose(ctl.plan().command, plan.command, atol=1e-6)
+    # with no dead band the same engagement moves the models
+    ctl, bench = _initialised(pressure_controller_config(model_dead_band_s=0.0))
+    plan = ctl.plan()
+    f0 = [m.f.copy() for m in ctl.models]
+    report = ctl.learn(plan, bench.engage(plan.command, 0.01, kind="pressure").measurement)
+    assert "kept" not in report.model_updates.get("all", "")
+    assert any(not np.array_equal(a, m.f) for a, m in zip(f0, ctl.models, strict=True))
+
+
+def test_model_dead_band_lets_a_random_plant_settle():
+    """Random plant 0 (40 C, 8.4 kg m2): with the default 30 ms model dead band the
+    campaign converges by iteration 10; updating the models after every engagement, its
+    engagement time still moves by 3-12 % between iterations 9 and 12 (the models' landing
+    re-planned each time)."""
+    from plant import BenchConfig
+    from plant.config import random_config
+
+    bc = random_config(0, base=BenchConfig())
+    out = {}
+    for band in (0.03, None):
+        st = new_state(iterations=12, temperature_c=40.0, inertia_kgm2=8.4, seed=0,
+                       bench_config=bc, inner_loop="compound",
+                       controller_config=pressure_controller_config(model_dead_band_s=band))
+        run_campaign(st, None, plots=False)
+        out[band] = [r for r in st.rows if r["iteration"] >= 1]
+    conv = converged_iteration(out[0.03])
+    assert conv is not None and conv <= 10
+    times = [r["engagement_time_s"] for r in out[None][-4:]]
+    assert (max(times) - min(times)) / min(times) > 0.03
+    assert converged_iteration(out[None]) is None or converged_iteration(out[None]) > 10
+
+
 @pytest.mark.parametrize("package", ["ilc", "identification"])
 def test_controller_and_estimators_never_import_the_simulator(package):
     """Only plant.interface may be imported: the controller sees what sensors measure."""

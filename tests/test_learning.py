@@ -7,6 +7,7 @@ import pytest
 
 from ilc.learning import (
     LearningLaws,
+    crossing_time,
     detect_contact,
     saturated,
     slip_at,
@@ -122,3 +123,23 @@ def test_slip_at_averages_around_the_time_and_is_nan_outside():
     s = 1.0 - t
     assert slip_at(t, s, 0.05) == pytest.approx(0.95, abs=1e-3)
     assert math.isnan(slip_at(t, s, 2.0))
+
+
+def test_crossing_time_interpolates_the_last_downward_crossing():
+    tau = 0.1
+    exact = tau * math.log(1 / 0.03)  # exp(-t / tau) = 0.03 at 0.3507 s
+    for ts in (0.001, 0.01):
+        t = np.arange(0, 1.0, ts)
+        s = np.exp(-t / tau)
+        # linear interpolation of a convex curve: within a few per cent of the step
+        assert crossing_time(t, s, 0.03) == pytest.approx(exact, abs=0.05 * ts + 1e-4)
+    t = np.arange(0, 1.0, 0.001)
+    s = np.exp(-t / tau)
+    bumped = np.where((t > 0.5) & (t < 0.52), 0.05, s)  # back above the level for a while
+    assert crossing_time(t, bumped, 0.03) == pytest.approx(0.52, abs=1e-3)
+    assert math.isnan(crossing_time(t, s + 0.05, 0.03))  # never gets below
+    assert math.isnan(crossing_time(t, s, 0.03, after_s=0.6))  # already below from there
+    assert math.isnan(crossing_time(t, s, 0.03, after_s=2.0))  # nothing after
+    with_nan = s.copy()
+    with_nan[700] = np.nan  # an undefined sample counts as above the level
+    assert crossing_time(t, with_nan, 0.03) == pytest.approx(0.701, abs=1e-9)
