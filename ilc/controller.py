@@ -169,6 +169,11 @@ class ControllerConfig:
         at nearly p1 (1/gamma and p1 are both about 1.5 bar above the real kiss point here)
         the flow that was stroking it stops at once, the chamber pressure jumps by the
         line's pressure drop and the torque steps (the jerk at contact).
+    contact_below_p1_bar : float or None
+        The pressure at the predicted contact is also at most p1 less this, bar (None: no
+        such bound), so that the ramp from contact to p1 rises by at least this much. Where
+        p1 is at or below the kiss-point bound the ramp is otherwise flat: the plates meet
+        p1 at once, and the line pressure overshoots it when the stroking flow stops.
     holding_pressure_margin_bar : float or None
         Preloaded piston model (an extension of the paper; None: the paper's model). The
         piston model's input gets the offset ``v0 = kiss + margin - z_final / gamma``
@@ -211,6 +216,7 @@ class ControllerConfig:
     holding_pressure_margin_bar: float | None = None
     contact_pressure_margin_bar: float | None = None
     model_dead_band_s: float | None = None
+    contact_below_p1_bar: float | None = None
 
     def __post_init__(self) -> None:
         if self.command_kind not in COMMAND_KINDS:
@@ -235,6 +241,10 @@ class ControllerConfig:
         m = self.contact_pressure_margin_bar
         if m is not None and (not isinstance(m, int | float) or not math.isfinite(m)):
             raise ValueError(f"contact_pressure_margin_bar must be a finite number or None, "
+                             f"got {m!r}")
+        m = self.contact_below_p1_bar
+        if m is not None and (not isinstance(m, int | float) or not math.isfinite(m) or m < 0):
+            raise ValueError(f"contact_below_p1_bar must be a finite number >= 0 or None, "
                              f"got {m!r}")
         m = self.model_dead_band_s
         if m is not None and (not isinstance(m, int | float) or not math.isfinite(m) or m < 0):
@@ -321,10 +331,14 @@ def pressure_controller_config(**changes) -> ControllerConfig:
     at the predicted contact is at most the slip model's kiss point plus 1 bar
     (``contact_pressure_margin_bar``): without it the piston touches at nearly p1 and the
     torque steps. With that bound the slip rate may be 2.5 /s (the jerk is bounded by the
-    slip acceleration; 1.5 /s cost about 0.1 s at 8.4 kg m2). The models are kept after an
+    slip acceleration; 1.5 /s cost about 0.1 s at 8.4 kg m2). The pressure at the predicted
+    contact is also at most p1 less 0.6 bar (``contact_below_p1_bar``), so the torque rises
+    over the ramp to p1 instead of stepping at contact where p1 is near the kiss-point
+    bound (three of 100 random plants exceeded the jerk limit at contact without it). The
+    models are kept after an
     engagement whose slip crossed ``sync_cut_slip`` within 30 ms of the prediction
-    (``model_dead_band_s``): on 50 random plants at 40 C / 8.4 kg m2, 48 then converge by
-    iteration 10 instead of about 25. The feed-forward engagement is
+    (``model_dead_band_s``): of 100 random plants at 40 C / 8.4 kg m2, 92 then converge by
+    iteration 10 instead of 49. The feed-forward engagement is
     :data:`PRESSURE_FEEDFORWARD`; the |du| weight is per bar.
     """
     cfg = ControllerConfig(
@@ -333,7 +347,7 @@ def pressure_controller_config(**changes) -> ControllerConfig:
                                  sdot_max_per_s=2.5, sddot_max_per_s2=8.0,
                                  landing_rate_per_s=15.0, piston_pole_hz=1.5),
         feedforward=PRESSURE_FEEDFORWARD, tail_rate_per_s=25.0, tail_level=12.0,
-        contact_pressure_margin_bar=1.0, model_dead_band_s=0.03)
+        contact_pressure_margin_bar=1.0, contact_below_p1_bar=0.6, model_dead_band_s=0.03)
     return cfg.replace(**changes) if changes else cfg
 
 
@@ -463,14 +477,19 @@ class LearningController:
 
     def contact_pressure_bar(self) -> float | None:
         """Bound of the LP's pressure at the predicted contact, bar (None: no bound):
-        the slip model's kiss point plus ``contact_pressure_margin_bar``."""
+        the slip model's kiss point plus ``contact_pressure_margin_bar``, and at most p1
+        less ``contact_below_p1_bar``."""
         margin = self.config.contact_pressure_margin_bar
-        if margin is None:
+        below = self.config.contact_below_p1_bar
+        if margin is None and below is None:
             return None
         kiss = self.kiss_point_bar()
         if not math.isfinite(kiss):
             return None
-        return max(kiss + margin, self.config.low_level.p_lb_bar + 0.1)
+        cap = math.inf if margin is None else kiss + margin
+        if below is not None:
+            cap = min(cap, self.p1_bar - below)
+        return max(cap, self.config.low_level.p_lb_bar + 0.1)
 
     def piston_offset_bar(self) -> float:
         """Input offset of the piston model, bar (0: the paper's model).

@@ -208,7 +208,7 @@ def test_clamping_tail_goes_to_its_level_and_never_drops_a_slipping_clutch():
 
 
 def test_contact_pressure_bound_from_the_kiss_point():
-    cfg = pressure_controller_config(contact_pressure_margin_bar=0.8)
+    cfg = pressure_controller_config(contact_pressure_margin_bar=0.8, contact_below_p1_bar=None)
     ctl = LearningController(cfg)
     assert ctl.contact_pressure_bar() is None  # no slip model yet
     assert LearningController(pressure_controller_config()).contact_pressure_bar() is None
@@ -229,6 +229,16 @@ def test_contact_pressure_bound_from_the_kiss_point():
     assert res.pressure_bar[res.k1 - cfg.low_level.n_contact] > ctl.contact_pressure_bar()
     with pytest.raises(ValueError, match="contact_pressure_margin_bar"):
         pressure_controller_config(contact_pressure_margin_bar=math.nan)
+    # and at most p1 less contact_below_p1_bar: the ramp to p1 then rises by that much
+    ctl.config = ctl.config.replace(contact_pressure_margin_bar=5.0, contact_below_p1_bar=0.5)
+    assert ctl.contact_pressure_bar() == pytest.approx(ctl.p1_bar - 0.5)
+    res = ctl.plan().result
+    assert res.ok, res.message
+    m_c = res.k1 - cfg.low_level.n_contact
+    assert res.pressure_bar[m_c] <= ctl.p1_bar - 0.5 + 1e-6
+    assert res.pressure_bar[res.k1] - res.pressure_bar[m_c] >= 0.5 - 1e-6
+    with pytest.raises(ValueError, match="contact_below_p1_bar"):
+        pressure_controller_config(contact_below_p1_bar=-0.1)
 
 
 def test_preloaded_piston_model_holds_at_the_kiss_point():
@@ -294,10 +304,10 @@ def test_model_dead_band_keeps_models_and_repeats_the_plan():
 
 
 def test_model_dead_band_lets_a_random_plant_settle():
-    """Random plant 0 (40 C, 8.4 kg m2): with the default 30 ms model dead band the
-    campaign converges by iteration 10; updating the models after every engagement, its
-    engagement time still moves by 3-12 % between iterations 9 and 12 (the models' landing
-    re-planned each time)."""
+    """Random plant 0 (40 C, 8.4 kg m2, no contact_below_p1_bar): with the default 30 ms
+    model dead band the campaign converges by iteration 10; updating the models after
+    every engagement, its engagement time still moves by 3-12 % between iterations 9 and 12
+    (the models' landing re-planned each time)."""
     from plant import BenchConfig
     from plant.config import random_config
 
@@ -306,7 +316,8 @@ def test_model_dead_band_lets_a_random_plant_settle():
     for band in (0.03, None):
         st = new_state(iterations=12, temperature_c=40.0, inertia_kgm2=8.4, seed=0,
                        bench_config=bc, inner_loop="compound",
-                       controller_config=pressure_controller_config(model_dead_band_s=band))
+                       controller_config=pressure_controller_config(
+                           model_dead_band_s=band, contact_below_p1_bar=None))
         run_campaign(st, None, plots=False)
         out[band] = [r for r in st.rows if r["iteration"] >= 1]
     conv = converged_iteration(out[0.03])
