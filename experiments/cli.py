@@ -115,6 +115,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--command-sample-time", type=_finite("--command-sample-time", 0.0,
                                                          strict=True),
                    default=0.01, help="sample time of the command, s (default 0.01)")
+    p.add_argument("--key", default=None,
+                   help="array of a .npz --file to use, e.g. it12_command of a campaign's "
+                        "traces.npz")
+    p.add_argument("--repeat", type=_positive_int("--repeat"), default=1,
+                   help="engage the same command N times with fresh sensor noise and report "
+                        "the spread of the engagement time (repeat.csv; default 1)")
     p.add_argument("--out", type=Path, required=True, help="output folder")
     _add_plant_options(p)
 

@@ -75,3 +75,50 @@ def _truth(e: Engagement):
     if e.truth is None:
         raise ValueError("this engagement has no ground truth (a real bench): metrics need it")
     return e.truth
+
+
+def repeatability(times_s: np.ndarray, tol: float = 0.02) -> dict[str, float]:
+    """How repeatable an engagement time is, against the convergence rule's band.
+
+    For engagement times of the *same* command (fresh sensor noise each time): their
+    spread, and how often they fail the time part of DESIGN.md's convergence rule on
+    their own, i.e. the floor a learning controller cannot get under with this band.
+
+    Parameters
+    ----------
+    times_s : array_like
+        Engagement times, s (NaN: not synchronised; counts as out of band).
+    tol : float
+        Relative band of the rule (0.02).
+
+    Returns
+    -------
+    dict
+        ``n``; ``mean_s``, ``std_s``, ``range_s`` of the finite times; ``pair_out_of_band``:
+        the fraction of ordered pairs (i, j), i != j, with ``|t_i - t_j| > tol t_j``;
+        ``rule_pass_rate``: the fraction of ordered triples of distinct runs (a, b, c) with
+        a and b within ``tol`` of c -- the chance that iterations 10, 11 and 12 of a
+        campaign whose plan no longer changes pass the rule (NaN for fewer than 3 runs).
+    """
+    t = np.asarray(times_s, dtype=float).ravel()
+    if not 0 < tol < 1:
+        raise ValueError(f"tol must be in (0, 1), got {tol!r}")
+    n = t.size
+    fin = t[np.isfinite(t)]
+    out = {"n": float(n), "mean_s": math.nan, "std_s": math.nan, "range_s": math.nan,
+           "pair_out_of_band": math.nan, "rule_pass_rate": math.nan}
+    if fin.size:
+        out.update(mean_s=float(fin.mean()), std_s=float(fin.std()),
+                   range_s=float(np.ptp(fin)))
+    if n >= 2:
+        with np.errstate(invalid="ignore"):
+            close = np.abs(t[:, None] - t[None, :]) <= tol * np.abs(t[None, :])  # [i, j]
+        off = ~np.eye(n, dtype=bool)
+        out["pair_out_of_band"] = float(np.mean(~close[off]))
+        if n >= 3:
+            c = close & off  # c[i, j]: run i within the band of run j (i != j)
+            # triples (a, b, j), a != b, both within the band of j
+            per_j = c.sum(axis=0).astype(float)
+            good = per_j * (per_j - 1)
+            out["rule_pass_rate"] = float(good.sum() / (n * (n - 1) * (n - 2)))
+    return out

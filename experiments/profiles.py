@@ -37,22 +37,37 @@ def step_profile(*, level: float = 0.6, duration_s: float = 2.0,
     return np.full(int(round(duration_s / sample_time_s)), level)
 
 
-def load_profile(path: str | Path) -> np.ndarray:
-    """Read a command from ``.npy`` or a text/CSV file with one value per line.
+def load_profile(path: str | Path, key: str | None = None) -> np.ndarray:
+    """Read a command from ``.npy``, an array ``key`` of ``.npz``, or a text/CSV file with
+    one value per line.
 
-    Raises ``ValueError`` naming the file if it is missing or not a column of numbers.
+    Raises ``ValueError`` naming the file if it is missing, not a column of numbers, or an
+    ``.npz`` without ``key``.
     """
     path = Path(path)
     if not path.exists():
         raise ValueError(f"profile file not found: {path}")
-    try:
-        if path.suffix == ".npy":
-            values = np.load(path)
-        else:
-            values = np.loadtxt(path, delimiter="," if path.suffix == ".csv" else None,
-                                ndmin=1)
-    except (ValueError, OSError) as exc:
-        raise ValueError(f"profile file {path} is not a column of numbers: {exc}") from exc
+    if path.suffix == ".npz":
+        try:
+            with np.load(path) as data:
+                names = list(data.files)
+                values = data[key] if key in names else None
+        except (ValueError, OSError) as exc:
+            raise ValueError(f"cannot read {path}: {exc}") from exc
+        if values is None:
+            hint = ", ".join(k for k in names if k.endswith("_command")) or ", ".join(names[:5])
+            raise ValueError(f"{path} is an .npz: name its array with --key (got {key!r}; "
+                             f"it has {hint})")
+    else:
+        try:
+            if path.suffix == ".npy":
+                values = np.load(path)
+            else:
+                values = np.loadtxt(path, delimiter="," if path.suffix == ".csv" else None,
+                                    ndmin=1)
+        except (ValueError, OSError) as exc:
+            raise ValueError(f"profile file {path} is not a column of numbers: {exc}") \
+                from exc
     values = np.asarray(values, dtype=float)
     if values.ndim != 1 or values.size == 0:
         raise ValueError(f"profile file {path} must hold one column of numbers")
