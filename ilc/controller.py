@@ -335,10 +335,9 @@ def pressure_controller_config(**changes) -> ControllerConfig:
     contact is also at most p1 less 0.6 bar (``contact_below_p1_bar``), so the torque rises
     over the ramp to p1 instead of stepping at contact where p1 is near the kiss-point
     bound (three of 100 random plants exceeded the jerk limit at contact without it). The
-    models are kept after an
-    engagement whose slip crossed ``sync_cut_slip`` within 30 ms of the prediction
-    (``model_dead_band_s``): of 100 random plants at 40 C / 8.4 kg m2, 92 then converge by
-    iteration 10 instead of 49. The feed-forward engagement is
+    models are kept after an engagement whose slip crossed ``sync_cut_slip`` within 30 ms
+    of the prediction (``model_dead_band_s``): of 100 random plants at 40 C / 8.4 kg m2,
+    92 then converge by iteration 10 instead of 49. The feed-forward engagement is
     :data:`PRESSURE_FEEDFORWARD`; the |du| weight is per bar.
     """
     cfg = ControllerConfig(
@@ -754,7 +753,7 @@ class LearningController:
         if abs(err) > band:
             return None
         return (f"slip {level:g} crossed {1e3 * err:+.0f} ms from the prediction "
-                f"(dead band {1e3 * band:.0f} ms), contact on time")
+                f"(dead band {1e3 * band:.0f} ms)")
 
     # -------------------------------------------------------------------------------
     def _estimate(self, u, p, s, k1, t_start, n_contact) -> dict[str, str]:
