@@ -11,7 +11,9 @@ Layout::
     [controller.laws]        # ilc.learning.LearningLaws fields
     rho = -0.2
 
-Unknown keys are errors naming the key.
+Unknown keys are errors naming the key. TOML has no null: ``"none"`` stands for ``None``
+(an option switched off, e.g. ``model_dead_band_s = "none"`` for the paper's model update
+after every engagement).
 """
 
 from __future__ import annotations
@@ -32,7 +34,9 @@ def _build(cls, values: dict[str, Any], where: str):
     unknown = sorted(set(values) - names)
     if unknown:
         raise ValueError(f"unknown key(s) in [{where}]: {', '.join(unknown)}")
-    clean = {k: tuple(v) if isinstance(v, list) else v for k, v in values.items()}
+    clean = {k: tuple(v) if isinstance(v, list)
+             else None if isinstance(v, str) and v.lower() == "none" else v
+             for k, v in values.items()}
     try:
         return cls(**clean)
     except TypeError as exc:

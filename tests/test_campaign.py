@@ -146,6 +146,15 @@ def test_config_file_is_read_and_validated(tmp_path, capsys):
     from experiments.config import load_config
     bench, ctl = load_config(good, pressure_controller_config())
     assert bench.oil_viscosity_40c_mm2_s == 40.0 and ctl.laws.rho == -0.5
+    assert ctl.model_dead_band_s == 0.03  # the pressure-mode default where not given
+    off = tmp_path / "off.toml"  # TOML has no null: "none" switches an option off
+    off.write_text('[controller]\nmodel_dead_band_s = "none"\ncontact_below_p1_bar = "None"\n')
+    _, ctl = load_config(off, pressure_controller_config())
+    assert ctl.model_dead_band_s is None and ctl.contact_below_p1_bar is None
+    bad_kind = tmp_path / "bad_kind.toml"
+    bad_kind.write_text('[controller]\ncommand_kind = "none"\n')
+    with pytest.raises(ValueError, match="command_kind"):
+        load_config(bad_kind)
     bad = tmp_path / "bad.toml"
     bad.write_text("[controller]\nno_such_gain = 1\n")
     assert main(["campaign", "--out", str(tmp_path / "o"), "--config", str(bad)]) == 2
