@@ -35,25 +35,19 @@ def _finite(name: str, lo: float | None = None, hi: float | None = None, strict=
     return parse
 
 
-def _positive_int(name: str):
+def _int(name: str, lo: int | None = None):
+    """An integer, at least ``lo`` if given; the error names the option and the value."""
+    need = {None: "an integer", 0: "an integer >= 0", 1: "a positive integer"}.get(
+        lo, f"an integer >= {lo}")
+
     def parse(text: str) -> int:
         try:
             v = int(text)
         except ValueError:
-            raise argparse.ArgumentTypeError(
-                f"{name} must be a positive integer, got {text!r}") from None
-        if v < 1:
-            raise argparse.ArgumentTypeError(f"{name} must be a positive integer, got {text!r}")
+            raise argparse.ArgumentTypeError(f"{name} must be {need}, got {text!r}") from None
+        if lo is not None and v < lo:
+            raise argparse.ArgumentTypeError(f"{name} must be {need}, got {text!r}")
         return v
-    return parse
-
-
-def _int(name: str):
-    def parse(text: str) -> int:
-        try:
-            return int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{name} must be an integer, got {text!r}") from None
     return parse
 
 
@@ -76,19 +70,6 @@ def _float_list(name: str, lo: float | None = None, hi: float | None = None, str
                 raise argparse.ArgumentTypeError(f"{name}: {t!r} is given twice in {text!r}")
             out.append(v)
         return out
-    return parse
-
-
-def _nonneg_int(name: str):
-    def parse(text: str) -> int:
-        try:
-            v = int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(
-                f"{name} must be an integer >= 0, got {text!r}") from None
-        if v < 0:
-            raise argparse.ArgumentTypeError(f"{name} must be an integer >= 0, got {text!r}")
-        return v
     return parse
 
 
@@ -118,14 +99,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--key", default=None,
                    help="array of a .npz --file to use, e.g. it12_command of a campaign's "
                         "traces.npz")
-    p.add_argument("--repeat", type=_positive_int("--repeat"), default=1,
+    p.add_argument("--repeat", type=_int("--repeat", 1), default=1,
                    help="engage the same command N times with fresh sensor noise and report "
                         "the spread of the engagement time (repeat.csv; default 1)")
     p.add_argument("--out", type=Path, required=True, help="output folder")
     _add_plant_options(p)
 
     p = sub.add_parser("campaign", help="a learning campaign on the simulated bench")
-    p.add_argument("--iterations", type=_positive_int("--iterations"), default=None,
+    p.add_argument("--iterations", type=_int("--iterations", 1), default=None,
                    help="optimized engagements after the feed-forward one (default 12)")
     p.add_argument("--out", type=Path, default=None, help="result folder")
     p.add_argument("--resume", type=Path, default=None, metavar="DIR",
@@ -157,15 +138,15 @@ def build_parser() -> argparse.ArgumentParser:
                    default=[40.0], help="oil temperatures, deg C, comma-separated (default 40)")
     p.add_argument("--inertias", type=_float_list("--inertias", 0.0, strict=True),
                    default=[8.4], help="load inertias, kg m2, comma-separated (default 8.4)")
-    p.add_argument("--iterations", type=_positive_int("--iterations"), default=12,
+    p.add_argument("--iterations", type=_int("--iterations", 1), default=12,
                    help="optimized engagements per campaign (default 12)")
     p.add_argument("--out", type=Path, required=True, help="sweep folder")
-    p.add_argument("--workers", type=_nonneg_int("--workers"), default=2,
+    p.add_argument("--workers", type=_int("--workers", 0), default=2,
                    help="local worker processes (default 2; 0: in this process)")
     p.add_argument("--scheduler", default=None, metavar="ADDRESS",
                    help="Dask scheduler address (tcp://host:8786), or 'local' for a "
                         "LocalCluster of --workers processes (default: local process pool)")
-    p.add_argument("--variations", type=_nonneg_int("--variations"), default=0,
+    p.add_argument("--variations", type=_int("--variations", 0), default=0,
                    help="number of random plants at the nominal point (default 0)")
     p.add_argument("--seed", type=_int("--seed"), default=0,
                    help="campaign seed; random plant i is random_config(seed + i) (default 0)")
@@ -174,7 +155,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--baselines", action=argparse.BooleanOptionalAction, default=True,
                    help="run baselines (a)-(d) for the grid conditions and write report.md "
                         "(default on)")
-    p.add_argument("--yardstick-budget", type=_positive_int("--yardstick-budget"),
+    p.add_argument("--yardstick-budget", type=_int("--yardstick-budget", 1),
                    default=None, help="engagements per yardstick search (default 800)")
     p.add_argument("--no-plots", action="store_true", help="do not write figures")
     p.add_argument("--quiet", action="store_true", help="no progress bar or summary")
@@ -184,7 +165,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("bench", help="benchmarks: solver timing, simulator and estimator speed")
     p.add_argument("--out", type=Path, required=True, help="output folder (bench.json)")
-    p.add_argument("--repeats", type=_positive_int("--repeats"), default=20)
+    p.add_argument("--repeats", type=_int("--repeats", 1), default=20)
     p.add_argument("--quick", action="store_true", help="fewer repeats, for a smoke test")
     return parser
 
