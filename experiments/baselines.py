@@ -60,7 +60,12 @@ from typing import Any
 import numpy as np
 from scipy import optimize, signal
 
-from experiments.metrics import engagement_time_s, max_abs_jerk
+from experiments.metrics import (
+    TIME_BUDGET_COLUMNS,
+    engagement_time_s,
+    max_abs_jerk,
+    time_budget,
+)
 from plant import BenchConfig, make_bench
 from plant.interface import Engagement, PressureLoop
 
@@ -326,7 +331,7 @@ def yardstick(config: BenchConfig, *, kind: str = "current", budget: int = DEFAU
         e = engage(prof.command(), config, kind=kind, pressure_loop=loop, seed=seed)
         t_eng, jerk = _metrics(e)
         f = objective(t_eng, jerk, limit, float(e.truth.slip[-1]))
-        rec = (f, t_eng, jerk, prof)
+        rec = (f, t_eng, jerk, prof, time_budget(e))
         if math.isfinite(t_eng) and (not math.isfinite(jerk) or jerk <= limit):
             if state["best"] is None or t_eng < state["best"][1]:
                 state["best"] = rec
@@ -359,12 +364,13 @@ def yardstick(config: BenchConfig, *, kind: str = "current", budget: int = DEFAU
     except _BudgetExhausted:
         pass
     best = state["best"] or state["best_pen"]
-    f, t_eng, jerk, prof = best
+    f, t_eng, jerk, prof, budget_s = best
     log.info("yardstick (%s): %.3f s, jerk %.0f (limit %.0f) after %d engagements",
              kind, t_eng, jerk, limit, state["n"])
     return _row("yardstick", t_eng, jerk, limit, profile=prof, objective=f,
                 start_objective=start_obj, evaluations=state["n"],
-                feasible=state["best"] is not None, wall_s=time.perf_counter() - t0)
+                feasible=state["best"] is not None, wall_s=time.perf_counter() - t0,
+                **budget_s)
 
 
 def _nelder_mead(fun: Callable[[np.ndarray], float], z0: np.ndarray,
@@ -420,9 +426,10 @@ def fixed_feedforward(config: BenchConfig, profile: FillRampProfile, *, seed: in
         raise ValueError("fixed_feedforward needs a current profile")
     limit = campaign_jerk_limit(config) if jerk_limit is None else float(jerk_limit)
     t0 = time.perf_counter()
-    t_eng, jerk = _metrics(engage(profile.command(), config, seed=seed))
+    e = engage(profile.command(), config, seed=seed)
+    t_eng, jerk = _metrics(e)
     return _row("fixed_ff", t_eng, jerk, limit, profile=profile, evaluations=1,
-                wall_s=time.perf_counter() - t0)
+                wall_s=time.perf_counter() - t0, **time_budget(e))
 
 
 def feedforward_pid(config: BenchConfig, profile: FillRampProfile, *, seed: int = 0,
@@ -438,7 +445,7 @@ def feedforward_pid(config: BenchConfig, profile: FillRampProfile, *, seed: int 
     e = engage(profile.command(), config, kind="pressure", pressure_loop=pl, seed=seed)
     t_eng, jerk = _metrics(e)
     return _row("ff_pid", t_eng, jerk, limit, profile=profile, evaluations=1,
-                wall_s=time.perf_counter() - t0)
+                wall_s=time.perf_counter() - t0, **time_budget(e))
 
 
 # --------------------------------------------------------------------------------------
@@ -554,7 +561,7 @@ def classical_ilc(config: BenchConfig, *, iterations: int = DEFAULT_ILC_ITERATIO
         err = r - p
         rms = float(np.sqrt(np.mean(err[a:b] ** 2))) if b > a else 0.0
         rows.append({"iteration": i, "engagement_time_s": t_eng, "max_abs_jerk": jerk,
-                     "jerk_limit": limit, "rms_error_bar": rms})
+                     "jerk_limit": limit, "rms_error_bar": rms, **time_budget(e)})
         if i == iterations:
             break
         ef = signal.filtfilt(bq, aq, err, padlen=min(3 * max(len(aq), len(bq)), err.size - 1))
@@ -564,7 +571,8 @@ def classical_ilc(config: BenchConfig, *, iterations: int = DEFAULT_ILC_ITERATIO
     out = _row("classical_ilc", last["engagement_time_s"], last["max_abs_jerk"], limit,
                rows=rows, evaluations=len(rows), wall_s=time.perf_counter() - t0,
                settled_iteration=ilc_converged_iteration(rows, require_jerk=False),
-               rms_error_bar=last["rms_error_bar"])
+               rms_error_bar=last["rms_error_bar"],
+               **{k: last[k] for k in TIME_BUDGET_COLUMNS})
     out["iterations_to_converge"] = ilc_converged_iteration(rows)
     return out
 

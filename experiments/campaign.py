@@ -20,7 +20,12 @@ from pathlib import Path
 
 import numpy as np
 
-from experiments.metrics import engagement_time_s, max_abs_jerk
+from experiments.metrics import (
+    TIME_BUDGET_COLUMNS,
+    engagement_time_s,
+    max_abs_jerk,
+    time_budget,
+)
 from experiments.results import engagement_arrays, save_csv, save_json, save_npz
 from ilc.controller import ControllerConfig, LearningController, Plan
 from plant import BenchConfig, make_bench
@@ -31,8 +36,10 @@ log = logging.getLogger("clutch_ilc")
 COLUMNS = ["iteration", "engagement_time_s", "max_abs_jerk", "jerk_limit", "gamma", "p1_bar",
            "t_start_s", "t_start_predicted_s", "s1", "k1", "solve_time_s", "pressure_fit_pct",
            "slip_fit_pct", "estimation_time_s", "lp_status", "fallback", "t_contact_true_s",
-           "t_lockup_true_s", "engagement_duration_s", "solve_fraction", "estimation_fraction"]
-"""Columns of ``iterations.csv``: the DESIGN.md contract first, then extra diagnostics."""
+           "t_lockup_true_s", "engagement_duration_s", "solve_fraction", "estimation_fraction",
+           *TIME_BUDGET_COLUMNS]
+"""Columns of ``iterations.csv``: the DESIGN.md contract first, then extra diagnostics
+(the last five: :func:`experiments.metrics.time_budget`, from the true signals)."""
 
 CHECKPOINT = "checkpoint.pkl"
 CONVERGENCE_TOL = 0.02
@@ -113,6 +120,7 @@ def _row(i: int, plan: Plan, e: Engagement, report, jerk_limit: float) -> dict:
         "t_lockup_true_s": e.truth.lockup_time_s, "engagement_duration_s": duration,
         "solve_fraction": solve / duration,
         "estimation_fraction": report.estimation_time_s / duration,
+        **time_budget(e),
     }
 
 

@@ -71,6 +71,53 @@ def max_abs_jerk(e: Engagement, cutoff_hz: float = JERK_FILTER_HZ) -> float:
     return float(np.max(np.abs(jerk[after]))) if after.any() else math.nan
 
 
+TIME_BUDGET_LEVELS = (0.9, 0.5, 0.1)
+"""Slip levels that split the slip phase in :func:`time_budget` (0.9 is the paper's s1*)."""
+
+TIME_BUDGET_COLUMNS = ("time_to_contact_s", "contact_to_s090_s", "s090_to_s050_s",
+                       "s050_to_s010_s", "s010_to_sync_s")
+"""Keys of :func:`time_budget`, in order (columns of iterations.csv and baselines.csv)."""
+
+
+def time_budget(e: Engagement, sync_slip: float = SYNC_SLIP) -> dict[str, float]:
+    """Where an engagement's time goes: the fill and four parts of the slip phase, s.
+
+    The five durations, in :data:`TIME_BUDGET_COLUMNS` order: from the first non-zero
+    command to the true contact; from contact to the first sample with the true slip below
+    0.9; from there to below 0.5; to below 0.1; and from there to synchronisation as
+    :func:`engagement_time_s` defines it. Together they add up to
+    :func:`engagement_time_s`, so two methods can be compared part by part (the fill, the
+    torque build-up after contact, the slip phase, the final approach to lock-up).
+
+    Returns
+    -------
+    dict
+        Duration per key, s; NaN from the first part that is not reached (no contact, or a
+        slip that does not fall below the level, or no synchronisation).
+    """
+    tr = _truth(e)
+    out = dict.fromkeys(TIME_BUDGET_COLUMNS, math.nan)
+    t0 = _first_command_time(e)
+    tc = float(tr.contact_time_s)
+    if not (math.isfinite(t0) and math.isfinite(tc)):
+        return out
+    marks = [t0, max(tc, t0)]
+    t = np.asarray(tr.t, dtype=float)
+    slip = np.asarray(tr.slip, dtype=float)
+    for level in TIME_BUDGET_LEVELS:
+        below = np.flatnonzero((t >= marks[1]) & (slip < level))
+        if below.size == 0:
+            break
+        marks.append(max(float(t[below[0]]), marks[-1]))
+    else:
+        sync = engagement_time_s(e, sync_slip)
+        if math.isfinite(sync):
+            marks.append(max(t0 + sync, marks[-1]))
+    for key, a, b in zip(TIME_BUDGET_COLUMNS, marks[:-1], marks[1:], strict=False):
+        out[key] = b - a
+    return out
+
+
 def _truth(e: Engagement):
     if e.truth is None:
         raise ValueError("this engagement has no ground truth (a real bench): metrics need it")

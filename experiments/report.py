@@ -14,6 +14,10 @@
   ``converged_iteration``, which already requires the jerk within the limit from that
   iteration on), the median and worst engagement time and jerk, and the plants that did
   not succeed;
+* where the time goes in each grid condition: the learning controller's engagement and
+  the yardstick's split into the fill and four parts of the slip phase
+  (:func:`experiments.metrics.time_budget`, the ``*_s`` columns of ``iterations.csv`` and
+  ``baselines.csv``), with the difference part by part;
 * failures, and wall times.
 
 The learning controller's "after convergence" values are the summary's
@@ -170,6 +174,56 @@ def _condition_table(name: str, lc_row: dict | None, brows: dict[str, dict]) -> 
     return lines
 
 
+TIME_BUDGET_LABELS = ("to contact", "contact to 0.9", "0.9 to 0.5", "0.5 to 0.1",
+                      "0.1 to sync")
+"""Column labels of the time-budget table (slip levels)."""
+
+
+def _learning_budget(d: Path, row: dict[str, str]) -> dict[str, float] | None:
+    """The time budget of the campaign's converged (else last) iteration, from its
+    ``iterations.csv``; None when the file or the columns are missing."""
+    from experiments.metrics import TIME_BUDGET_COLUMNS
+
+    its = read_csv(d / row["name"] / "iterations.csv")
+    if not its or TIME_BUDGET_COLUMNS[0] not in its[0]:
+        return None
+    conv = _int_or_none(row.get("converged_iteration"))
+    pick = [r for r in its if _int_or_none(r.get("iteration")) == conv] if conv else []
+    r = pick[0] if pick else its[-1]
+    return {k: _num(r.get(k)) for k in TIME_BUDGET_COLUMNS}
+
+
+def _time_budget_section(d: Path, grid: list[dict], raw_b: dict[str, dict]) -> list[str]:
+    from experiments.metrics import TIME_BUDGET_COLUMNS
+
+    lines = ["### Where the time goes", "",
+             "The learning controller's converged engagement (its last one where it did not "
+             "converge) and the yardstick's, split "
+             "at contact and at the first true slip below 0.9, 0.5 and 0.1 (s; the parts add "
+             "up to the engagement time). The difference row shows which part makes the gap.",
+             "", "| condition | method | " + " | ".join(TIME_BUDGET_LABELS) + " | total |",
+             "|---|---|" + "---|" * (len(TIME_BUDGET_LABELS) + 1)]
+    any_row = False
+    for r in grid:
+        lc = _learning_budget(d, r) if r.get("status") != "failed" else None
+        y = raw_b.get(r["name"], {}).get("yardstick")
+        ys = ({k: _num(y.get(k)) for k in TIME_BUDGET_COLUMNS}
+              if y and y.get("status") != "failed" else None)
+        for label, b in (("learning controller", lc), ("(d) yardstick", ys)):
+            if b is not None:
+                any_row = True
+                lines.append(f"| `{r['name']}` | {label} | "
+                             + " | ".join(_fmt(b[k]) for k in TIME_BUDGET_COLUMNS)
+                             + f" | {_fmt(sum(b.values()))} |")
+        if lc is not None and ys is not None:
+            diff = {k: lc[k] - ys[k] for k in TIME_BUDGET_COLUMNS}
+            lines.append(f"| `{r['name']}` | difference | "
+                         + " | ".join(f"{diff[k]:+.3f}" if math.isfinite(diff[k]) else "-"
+                                      for k in TIME_BUDGET_COLUMNS)
+                         + f" | {sum(diff.values()):+.3f} |")
+    return lines + [""] if any_row else []
+
+
 def _quantiles(values: list[float]) -> tuple[float, float]:
     v = sorted(x for x in values if math.isfinite(x))
     if not v:
@@ -201,8 +255,10 @@ def write_report(sweep_dir: str | Path) -> Path:
             settings = {}
     brows_all = read_csv(d / "baselines.csv")
     by_cond: dict[str, dict[str, dict]] = {}
+    raw_b: dict[str, dict[str, dict]] = {}
     for r in brows_all:
         by_cond.setdefault(r["condition"], {})[r["method"]] = _baseline_metrics(r)
+        raw_b.setdefault(r["condition"], {})[r["method"]] = r
 
     grid = [r for r in rows if r.get("group") == "grid"]
     rand = [r for r in rows if r.get("group") == "random"]
@@ -269,6 +325,7 @@ def write_report(sweep_dir: str | Path) -> Path:
                    "8.4 kg m2 and (c)'s reference is drawn there; elsewhere they run "
                    "unchanged.")
         out.append("")
+        out.extend(_time_budget_section(d, grid, raw_b))
 
     if rand:
         ok = [r for r in rand if is_success(r)]

@@ -57,6 +57,7 @@ from typing import Any
 
 import numpy as np
 
+from experiments.metrics import TIME_BUDGET_COLUMNS
 from plant import BenchConfig
 from plant.config import VARIATION_SPREADS, random_config
 
@@ -79,8 +80,9 @@ LEAD_COLUMNS = ["name", "group", "status", "error", "wall_s"]
 BASELINE_COLUMNS = ["condition", "temperature_c", "inertia_kgm2", "method", "status", "error",
                     "engagement_time_s", "max_abs_jerk", "jerk_limit", "jerk_ok",
                     "iterations_to_converge", "settled_iteration", "rms_error_bar",
-                    "feasible", "evaluations", "wall_s", "profile"]
-"""Columns of ``baselines.csv`` (one row per grid condition and baseline)."""
+                    "feasible", "evaluations", "wall_s", *TIME_BUDGET_COLUMNS, "profile"]
+"""Columns of ``baselines.csv`` (one row per grid condition and baseline); the time budget
+(:func:`experiments.metrics.time_budget`) is that of the engagement the row reports."""
 
 
 # --------------------------------------------------------------------------------------

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from experiments import baselines as bl
-from experiments.metrics import engagement_time_s, max_abs_jerk
+from experiments.metrics import TIME_BUDGET_COLUMNS, engagement_time_s, max_abs_jerk, time_budget
 from plant import BenchConfig
 
 NOMINAL = BenchConfig()
@@ -71,9 +71,33 @@ def test_yardstick_with_a_tiny_budget_improves_on_its_start():
     e = bl.engage(res["profile"].command(), NOMINAL)
     assert engagement_time_s(e) == res["engagement_time_s"]
     assert max_abs_jerk(e) == res["max_abs_jerk"]
+    assert {k: res[k] for k in TIME_BUDGET_COLUMNS} == time_budget(e)
     # deterministic
     again = bl.yardstick(NOMINAL, budget=40, start=POOR_START, templates=False, starts=1)
     assert again["profile"] == res["profile"]
+
+
+def test_time_budget_splits_the_engagement_time():
+    """The five parts are the fill and the slip phase cut at 0.9, 0.5 and 0.1, in order."""
+    e = bl.engage(bl.FillRampProfile.from_dict(
+        {**POOR_START.to_dict(), "peak_level": 0.7, "release_level": 0.4}).command(), NOMINAL)
+    tb = time_budget(e)
+    assert list(tb) == list(TIME_BUDGET_COLUMNS)
+    assert all(v > 0 for v in tb.values())
+    assert sum(tb.values()) == pytest.approx(engagement_time_s(e), abs=1e-9)
+    tr = e.truth
+    assert tb["time_to_contact_s"] == pytest.approx(tr.contact_time_s)  # command starts at 0
+    # each cut is the first true sample below its level
+    t90 = tr.contact_time_s + tb["contact_to_s090_s"]
+    k = int(np.argmin(np.abs(tr.t - t90)))
+    assert tr.slip[k] < 0.9 <= tr.slip[k - 1]
+    t10 = t90 + tb["s090_to_s050_s"] + tb["s050_to_s010_s"]
+    k = int(np.argmin(np.abs(tr.t - t10)))
+    assert tr.slip[k] < 0.1 <= tr.slip[k - 1]
+    # a fill pulse alone reaches contact at most: the rest is NaN, never a made-up number
+    pulse = np.concatenate([np.full(10, 1.2), np.full(150, 0.2)])
+    tp = time_budget(bl.engage(pulse, NOMINAL))
+    assert all(math.isnan(tp[k]) for k in TIME_BUDGET_COLUMNS[2:])
 
 
 def test_yardstick_templates_find_a_feasible_profile():

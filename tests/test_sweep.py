@@ -229,8 +229,19 @@ def test_cli_sweep_with_baselines_report_and_figure(tmp_path, capsys):
     assert tr["iteration"] == 1 and tr["slip"].size == tr["t"].size
     report = (out / "report.md").read_text()
     for text in ("40 C, 8.4 kg m2", "(d) yardstick", "(c) classical ILC", "Random plants",
-                 "Success"):
+                 "Success", "Where the time goes"):
         assert text in report
+    # the time budget: learning and yardstick rows add up to their engagement times
+    lc_it = _read(out / "T40_J8.4" / "iterations.csv")[-1]
+    ys = next(r for r in base if r["method"] == "yardstick")
+    budget_rows = [line for line in report.splitlines() if line.startswith("| `T40_J8.4` |")
+                   and ("learning controller" in line or "yardstick" in line
+                        or "difference" in line)]
+    assert len(budget_rows) == 3
+    totals = [float(line.rstrip(" |").split("|")[-1]) for line in budget_rows]
+    assert totals[0] == pytest.approx(float(lc_it["engagement_time_s"]), abs=1.5e-3)
+    assert totals[1] == pytest.approx(float(ys["engagement_time_s"]), abs=1.5e-3)
+    assert totals[2] == pytest.approx(totals[0] - totals[1], abs=2e-3)
     # report --sweep rewrites the same file
     (out / "report.md").unlink()
     assert main(["report", "--sweep", str(out)]) == 0
