@@ -34,6 +34,10 @@ from ilc.learning import (
 from ilc.optimizer import LowLevelConfig, LowLevelOptimizer, LowLevelResult, ModelSet
 from plant.interface import Measurement, normalized_slip
 
+SETTLED_STEP = 0.005
+"""Relative step of gamma and of p1 below which an engagement counts as settled (see
+``ControllerConfig.settled_band_factor``)."""
+
 log = logging.getLogger("ilc")
 
 COMMAND_KINDS = ("current", "pressure")
@@ -161,6 +165,17 @@ class ControllerConfig:
         moves the models a little and the bisection re-plans the landing. The final
         approach to lock-up has little torque, so a small slip error takes long to close,
         and those small changes come out as 2-5 % of engagement time.
+    settled_band_factor : float or None
+        Hysteresis on learning, >= 1 (None: none, the paper's behaviour). After an
+        engagement in which the models were kept (``model_dead_band_s``) and gamma and p1
+        moved by less than :data:`SETTLED_STEP` (0.5 %), the next engagement is judged with
+        the model dead band and the laws' dead band multiplied by this factor, and so on
+        while it stays inside them; the first error outside the wider bands updates as
+        usual and ends the settled state. A settled plan then stays unchanged under the
+        bench's repeatability noise (the same command gives engagement times a few ms
+        apart) instead of creeping: with the normal bands a contact-time error just outside
+        the gamma law's 9 ms dead band moved 1/gamma by 0.2 % per engagement until K1
+        stepped by one sample and the engagement time jumped by 3 %.
     contact_pressure_margin_bar : float or None
         The LP's pressure at the predicted contact K1-N is at most the slip model's kiss
         point plus this margin, bar (None: no bound, the paper's LP). The fill still
@@ -217,6 +232,7 @@ class ControllerConfig:
     contact_pressure_margin_bar: float | None = None
     model_dead_band_s: float | None = None
     contact_below_p1_bar: float | None = None
+    settled_band_factor: float | None = None
 
     def __post_init__(self) -> None:
         if self.command_kind not in COMMAND_KINDS:
@@ -249,6 +265,10 @@ class ControllerConfig:
         m = self.model_dead_band_s
         if m is not None and (not isinstance(m, int | float) or not math.isfinite(m) or m < 0):
             raise ValueError(f"model_dead_band_s must be a finite number >= 0 or None, "
+                             f"got {m!r}")
+        m = self.settled_band_factor
+        if m is not None and (not isinstance(m, int | float) or not math.isfinite(m) or m < 1):
+            raise ValueError(f"settled_band_factor must be a finite number >= 1 or None, "
                              f"got {m!r}")
         m = self.holding_pressure_margin_bar
         if m is not None:
@@ -337,8 +357,10 @@ def pressure_controller_config(**changes) -> ControllerConfig:
     bound (three of 100 random plants exceeded the jerk limit at contact without it). The
     models are kept after an engagement whose slip crossed ``sync_cut_slip`` within 30 ms
     of the prediction (``model_dead_band_s``): of 100 random plants at 40 C / 8.4 kg m2,
-    92 then converge by iteration 10 instead of 49. The feed-forward engagement is
-    :data:`PRESSURE_FEEDFORWARD`; the |du| weight is per bar.
+    92 then converge by iteration 10 instead of 49. Once an engagement has left models,
+    gamma and p1 as they were, the next ones are judged with twice those dead bands
+    (``settled_band_factor``): 98 of the 100 then converge by iteration 10. The
+    feed-forward engagement is :data:`PRESSURE_FEEDFORWARD`; the |du| weight is per bar.
     """
     cfg = ControllerConfig(
         command_kind="pressure",
@@ -346,7 +368,8 @@ def pressure_controller_config(**changes) -> ControllerConfig:
                                  sdot_max_per_s=2.5, sddot_max_per_s2=8.0,
                                  landing_rate_per_s=15.0, piston_pole_hz=1.5),
         feedforward=PRESSURE_FEEDFORWARD, tail_rate_per_s=25.0, tail_level=12.0,
-        contact_pressure_margin_bar=1.0, contact_below_p1_bar=0.6, model_dead_band_s=0.03)
+        contact_pressure_margin_bar=1.0, contact_below_p1_bar=0.6, model_dead_band_s=0.03,
+        settled_band_factor=2.0)
     return cfg.replace(**changes) if changes else cfg
 
 
@@ -430,6 +453,7 @@ class LearningController:
         self.last_feasible: LowLevelResult | None = None
         self._feasible_params: tuple[float, float] | None = None
         self._last_s1 = math.nan
+        self._settled = False
 
     # -------------------------------------------------------------------------------
     @property
@@ -700,12 +724,15 @@ class LearningController:
                 slip_fit = float(nrmse_fit(s[k1:end], used.slip[k1:end]))
         # learning laws (only from an optimized engagement: they need t*_start and K1*)
         gamma_before, p1_before = self.gamma, self.p1_bar
-        kept = self._as_predicted(plan, measurement)
+        widen = self.band_factor()
+        laws = cfg.laws if widen == 1.0 else replace(
+            cfg.laws, dead_band=min(cfg.laws.dead_band * widen, 0.9))
+        kept = self._as_predicted(plan, measurement, widen)
         if used is not None and not plan.fallback:
             if kept is None:  # an engagement as predicted leaves the LP's data as they were
                 self._last_s1 = s1
-            timing = contact_timing_error(used.t_start_pred_s, t_start, cfg.laws)
-            inv = update_inverse_gamma(1.0 / self.gamma, used.t_start_pred_s, t_start, cfg.laws)
+            timing = contact_timing_error(used.t_start_pred_s, t_start, laws)
+            inv = update_inverse_gamma(1.0 / self.gamma, used.t_start_pred_s, t_start, laws)
             floor = self.holding_floor_bar() if cfg.holding_pressure_margin_bar is None \
                 else math.nan  # the preloaded model holds at the kiss point whatever gamma
             if math.isfinite(floor) and inv < floor:
@@ -713,8 +740,21 @@ class LearningController:
                          inv, floor)
                 inv = floor
             self.gamma = 1.0 / inv
-            p1 = update_p1(self.p1_bar, s1, cfg.laws, timing, self.p1_sensitivity())
+            p1 = update_p1(self.p1_bar, s1, laws, timing, self.p1_sensitivity())
             self.p1_bar = min(p1, self.p1_reach_bar())
+        # settled: the models kept and gamma and p1 (almost) unchanged; the next engagement
+        # is then judged with the wider bands (settled_band_factor) until an error leaves them
+        settled = (kept is not None and used is not None and not plan.fallback
+                   and abs(self.gamma / gamma_before - 1.0) <= SETTLED_STEP
+                   and abs(self.p1_bar / p1_before - 1.0) <= SETTLED_STEP)
+        was_settled = self.band_factor() > 1.0
+        if cfg.settled_band_factor is not None and settled != was_settled:
+            if settled:
+                log.info("settled: the next engagement is judged with the dead bands x%g",
+                         cfg.settled_band_factor)
+            else:
+                log.info("no longer settled: normal dead bands")
+        self._settled = settled
         # re-estimate the three models on their segments (unless it went as predicted)
         t0 = time.perf_counter()
         if kept is not None:
@@ -730,7 +770,14 @@ class LearningController:
         """First models from the feed-forward engagement (same as :meth:`learn`)."""
         return self.learn(plan, measurement)
 
-    def _as_predicted(self, plan: Plan, measurement: Measurement) -> str | None:
+    def band_factor(self) -> float:
+        """Factor on the model and learning-law dead bands for the next engagement: 1, or
+        ``settled_band_factor`` once the last engagement left everything unchanged."""
+        f = self.config.settled_band_factor
+        return float(f) if f is not None and getattr(self, "_settled", False) else 1.0
+
+    def _as_predicted(self, plan: Plan, measurement: Measurement,
+                      widen: float = 1.0) -> str | None:
         """Why the models need no update after this engagement (None: they do).
 
         See ``ControllerConfig.model_dead_band_s``: the measured and the predicted
@@ -740,6 +787,8 @@ class LearningController:
         cfg = self.config
         band = cfg.model_dead_band_s
         used = plan.used
+        if band is not None:
+            band = band * widen
         if band is None or used is None or plan.fallback or used.slip is None:
             return None
         level = cfg.sync_cut_slip

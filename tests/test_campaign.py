@@ -336,6 +336,49 @@ def test_model_dead_band_lets_a_random_plant_settle():
     assert converged_iteration(out[None]) is None or converged_iteration(out[None]) > 10
 
 
+def test_settled_bands_stop_the_creep_and_let_go_on_a_changed_plant():
+    """Random plant 67 (40 C, 8.4 kg m2): its contact comes 10 ms before the prediction,
+    just outside the gamma law's 9 ms dead band. Without the settled bands 1/gamma creeps
+    by 0.2 % per engagement until K1 steps and the engagement time jumps: the campaign
+    converges only at iteration 12. With the default (x2 once settled) 1/gamma stops moving
+    and it converges by iteration 10. The same settled controller on the plant at 70 C
+    (its contact 58 ms early) leaves the settled state at once and learns again."""
+    from experiments.valve import make_pressure_loop
+    from plant import BenchConfig
+    from plant.config import random_config
+
+    for bad in (0.5, math.nan, "2"):
+        with pytest.raises(ValueError, match="settled_band_factor"):
+            pressure_controller_config(settled_band_factor=bad)
+    bc = random_config(67, base=BenchConfig())
+    runs = {}
+    for factor in (2.0, None):
+        st = new_state(iterations=12, temperature_c=40.0, inertia_kgm2=8.4, seed=67,
+                       bench_config=bc, inner_loop="compound",
+                       controller_config=pressure_controller_config(
+                           settled_band_factor=factor))
+        run_campaign(st, None, plots=False)
+        runs[factor] = st
+    rows = {f: [r for r in st.rows if r["iteration"] >= 1] for f, st in runs.items()}
+    conv = converged_iteration(rows[2.0])
+    assert conv is not None and conv <= 10
+    assert len({r["gamma"] for r in rows[2.0][-5:]}) == 1  # settled: gamma no longer moves
+    off = converged_iteration(rows[None])
+    assert off is None or off > 10
+    assert len({r["gamma"] for r in rows[None][-5:]}) > 1  # the creep
+    ctl = runs[2.0].controller
+    assert ctl.band_factor() == 2.0
+    hot = random_config(67, base=BenchConfig().replace(temperature_c=70.0))
+    bench = make_bench(hot, seed=1, pressure_loop=make_pressure_loop("compound", hot))
+    plan = ctl.plan()
+    gamma = ctl.gamma
+    report = ctl.learn(plan, bench.engage(plan.command, 0.01, kind="pressure").measurement)
+    assert report.t_start_s - report.t_start_pred_s < -0.03  # the hot oil fills faster
+    assert ctl.band_factor() == 1.0
+    assert 1.0 / ctl.gamma < 1.0 / gamma - 0.1  # eq. (2) acts on the full error
+    assert "kept" not in report.model_updates.get("all", "")
+
+
 @pytest.mark.parametrize("package", ["ilc", "identification"])
 def test_controller_and_estimators_never_import_the_simulator(package):
     """Only plant.interface may be imported: the controller sees what sensors measure."""
