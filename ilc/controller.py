@@ -254,22 +254,14 @@ class ControllerConfig:
             raise ValueError(f"tail_level must be a number in (u_lb, u_ub] = "
                              f"({self.low_level.u_lb}, {self.low_level.u_ub}] or None, "
                              f"got {lvl!r}")
-        m = self.contact_pressure_margin_bar
-        if m is not None and (not isinstance(m, int | float) or not math.isfinite(m)):
-            raise ValueError(f"contact_pressure_margin_bar must be a finite number or None, "
-                             f"got {m!r}")
-        m = self.contact_below_p1_bar
-        if m is not None and (not isinstance(m, int | float) or not math.isfinite(m) or m < 0):
-            raise ValueError(f"contact_below_p1_bar must be a finite number >= 0 or None, "
-                             f"got {m!r}")
-        m = self.model_dead_band_s
-        if m is not None and (not isinstance(m, int | float) or not math.isfinite(m) or m < 0):
-            raise ValueError(f"model_dead_band_s must be a finite number >= 0 or None, "
-                             f"got {m!r}")
-        m = self.settled_band_factor
-        if m is not None and (not isinstance(m, int | float) or not math.isfinite(m) or m < 1):
-            raise ValueError(f"settled_band_factor must be a finite number >= 1 or None, "
-                             f"got {m!r}")
+        for name, lo in (("contact_pressure_margin_bar", -math.inf),
+                         ("contact_below_p1_bar", 0.0), ("model_dead_band_s", 0.0),
+                         ("settled_band_factor", 1.0)):
+            m = getattr(self, name)
+            if m is not None and (not isinstance(m, int | float) or not math.isfinite(m)
+                                  or m < lo):
+                bound = "" if lo == -math.inf else f" >= {lo:g}"
+                raise ValueError(f"{name} must be a finite number{bound} or None, got {m!r}")
         m = self.holding_pressure_margin_bar
         if m is not None:
             if not isinstance(m, int | float) or not math.isfinite(m):

@@ -312,23 +312,27 @@ def test_model_dead_band_keeps_models_and_repeats_the_plan():
     assert any(not np.array_equal(a, m.f) for a, m in zip(f0, ctl.models, strict=True))
 
 
+def _random_campaign(plant: int, **controller):
+    """A 12-iteration campaign on random plant ``plant`` at 40 C / 8.4 kg m2 (seed =
+    plant) with the pressure controller and ``controller`` changes: (state, rows 1-12)."""
+    from plant import BenchConfig
+    from plant.config import random_config
+
+    st = new_state(iterations=12, temperature_c=40.0, inertia_kgm2=8.4, seed=plant,
+                   bench_config=random_config(plant, base=BenchConfig()),
+                   inner_loop="compound",
+                   controller_config=pressure_controller_config(**controller))
+    run_campaign(st, None, plots=False)
+    return st, [r for r in st.rows if r["iteration"] >= 1]
+
+
 def test_model_dead_band_lets_a_random_plant_settle():
     """Random plant 0 (40 C, 8.4 kg m2, no contact_below_p1_bar): with the default 30 ms
     model dead band the campaign converges by iteration 10; updating the models after
     every engagement, its engagement time still moves by 3-12 % between iterations 9 and 12
     (the models' landing re-planned each time)."""
-    from plant import BenchConfig
-    from plant.config import random_config
-
-    bc = random_config(0, base=BenchConfig())
-    out = {}
-    for band in (0.03, None):
-        st = new_state(iterations=12, temperature_c=40.0, inertia_kgm2=8.4, seed=0,
-                       bench_config=bc, inner_loop="compound",
-                       controller_config=pressure_controller_config(
-                           model_dead_band_s=band, contact_below_p1_bar=None))
-        run_campaign(st, None, plots=False)
-        out[band] = [r for r in st.rows if r["iteration"] >= 1]
+    out = {band: _random_campaign(0, model_dead_band_s=band, contact_below_p1_bar=None)[1]
+           for band in (0.03, None)}
     conv = converged_iteration(out[0.03])
     assert conv is not None and conv <= 10
     times = [r["engagement_time_s"] for r in out[None][-4:]]
@@ -350,23 +354,15 @@ def test_settled_bands_stop_the_creep_and_let_go_on_a_changed_plant():
     for bad in (0.5, math.nan, "2"):
         with pytest.raises(ValueError, match="settled_band_factor"):
             pressure_controller_config(settled_band_factor=bad)
-    bc = random_config(67, base=BenchConfig())
-    runs = {}
-    for factor in (2.0, None):
-        st = new_state(iterations=12, temperature_c=40.0, inertia_kgm2=8.4, seed=67,
-                       bench_config=bc, inner_loop="compound",
-                       controller_config=pressure_controller_config(
-                           settled_band_factor=factor))
-        run_campaign(st, None, plots=False)
-        runs[factor] = st
-    rows = {f: [r for r in st.rows if r["iteration"] >= 1] for f, st in runs.items()}
+    runs = {f: _random_campaign(67, settled_band_factor=f) for f in (2.0, None)}
+    rows = {f: r for f, (_, r) in runs.items()}
     conv = converged_iteration(rows[2.0])
     assert conv is not None and conv <= 10
     assert len({r["gamma"] for r in rows[2.0][-5:]}) == 1  # settled: gamma no longer moves
     off = converged_iteration(rows[None])
     assert off is None or off > 10
     assert len({r["gamma"] for r in rows[None][-5:]}) > 1  # the creep
-    ctl = runs[2.0].controller
+    ctl = runs[2.0][0].controller
     assert ctl.band_factor() == 2.0
     hot = random_config(67, base=BenchConfig().replace(temperature_c=70.0))
     bench = make_bench(hot, seed=1, pressure_loop=make_pressure_loop("compound", hot))
