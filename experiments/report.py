@@ -38,6 +38,8 @@ import math
 from pathlib import Path
 from typing import Any
 
+from experiments.metrics import TIME_BUDGET_COLUMNS
+
 SUCCESS_ITERATIONS = 10
 """A random plant succeeds when its campaign converged by this iteration (issue 7)."""
 
@@ -182,8 +184,6 @@ TIME_BUDGET_LABELS = ("to contact", "contact to 0.9", "0.9 to 0.5", "0.5 to 0.1"
 def _learning_budget(d: Path, row: dict[str, str]) -> dict[str, float] | None:
     """The time budget of the campaign's converged (else last) iteration, from its
     ``iterations.csv``; None when the file or the columns are missing."""
-    from experiments.metrics import TIME_BUDGET_COLUMNS
-
     its = read_csv(d / row["name"] / "iterations.csv")
     if not its or TIME_BUDGET_COLUMNS[0] not in its[0]:
         return None
@@ -194,8 +194,6 @@ def _learning_budget(d: Path, row: dict[str, str]) -> dict[str, float] | None:
 
 
 def _time_budget_section(d: Path, grid: list[dict], raw_b: dict[str, dict]) -> list[str]:
-    from experiments.metrics import TIME_BUDGET_COLUMNS
-
     lines = ["### Where the time goes", "",
              "The learning controller's converged engagement (its last one where it did not "
              "converge) and the yardstick's, split "
@@ -208,7 +206,7 @@ def _time_budget_section(d: Path, grid: list[dict], raw_b: dict[str, dict]) -> l
         lc = _learning_budget(d, r) if r.get("status") != "failed" else None
         y = raw_b.get(r["name"], {}).get("yardstick")
         ys = ({k: _num(y.get(k)) for k in TIME_BUDGET_COLUMNS}
-              if y and y.get("status") != "failed" else None)
+              if y and y.get("status") != "failed" and TIME_BUDGET_COLUMNS[0] in y else None)
         for label, b in (("learning controller", lc), ("(d) yardstick", ys)):
             if b is not None:
                 any_row = True
