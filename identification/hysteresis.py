@@ -166,12 +166,11 @@ def _engage(bench: Bench, command: np.ndarray, sample_time_s: float) -> Engageme
     return bench.engage(command, sample_time_s, kind="current")
 
 
-def _run(bench: Bench, name: str, vertices: list[float], rate_a_per_s: float,
-         smoothing_s: float) -> HysteresisExperiment:
+def _measure(bench: Bench, name: str, cmd: np.ndarray, sweeps: tuple[Sweep, ...] | list[Sweep],
+             rate_a_per_s: float, smoothing_s: float) -> HysteresisExperiment:
+    """Engage ``cmd`` (A) and keep the measured current and pressure, raw and smoothed."""
     ts = float(bench.sample_time)
-    cmd, sweeps = triangle_command(vertices, rate_a_per_s, ts)
-    e = _engage(bench, cmd, ts)
-    m = e.measurement
+    m = _engage(bench, cmd, ts).measurement
     n = min(m.t.size, cmd.size)
     cur = np.asarray(m.current_a[:n], dtype=float)
     p = np.asarray(m.pressure_bar[:n], dtype=float)
@@ -183,6 +182,12 @@ def _run(bench: Bench, name: str, vertices: list[float], rate_a_per_s: float,
         current_smooth_a=uniform_filter1d(cur, w, mode="nearest"),
         pressure_smooth_bar=uniform_filter1d(p, w, mode="nearest"),
         sweeps=tuple(s for s in sweeps if s.stop <= n), rate_a_per_s=rate_a_per_s)
+
+
+def _run(bench: Bench, name: str, vertices: list[float], rate_a_per_s: float,
+         smoothing_s: float) -> HysteresisExperiment:
+    cmd, sweeps = triangle_command(vertices, rate_a_per_s, float(bench.sample_time))
+    return _measure(bench, name, cmd, sweeps, rate_a_per_s, smoothing_s)
 
 
 def run_experiment_1(bench: Bench, *, peaks_a: tuple[float, ...] = EXPERIMENT_1_PEAKS_A,

@@ -13,7 +13,6 @@ import dataclasses
 import math
 
 import numpy as np
-from scipy.ndimage import uniform_filter1d
 
 from identification.hysteresis import (
     EXPERIMENT_1_PEAKS_A,
@@ -21,9 +20,9 @@ from identification.hysteresis import (
     HysteresisExperiment,
     Sweep,
     ValveCharacterisation,
-    _engage,
     _factor_rows,
     _kiss_pressure,
+    _measure,
     _sweep_data,
     _widths,
     fit_main_loop,
@@ -134,24 +133,6 @@ def run_quick_experiment(bench: Bench, *, peaks_a: tuple[float, ...] = EXPERIMEN
     ts = float(bench.sample_time)
     cmd, sweeps = excursion_command(peaks_a, minima_a, top_a, rate_a_per_s, ts, **excursions)
     return _measure(bench, "quick experiment", cmd, sweeps, rate_a_per_s, smoothing_s)
-
-
-def _measure(bench: Bench, name: str, cmd: np.ndarray, sweeps: tuple[Sweep, ...],
-             rate_a_per_s: float, smoothing_s: float) -> HysteresisExperiment:
-    """Engage ``cmd`` and keep the measured current and pressure, raw and smoothed."""
-    ts = float(bench.sample_time)
-    m = _engage(bench, cmd, ts).measurement
-    n = min(m.t.size, cmd.size)
-    cur = np.asarray(m.current_a[:n], dtype=float)
-    p = np.asarray(m.pressure_bar[:n], dtype=float)
-    if not (np.all(np.isfinite(cur)) and np.all(np.isfinite(p))):
-        raise ValueError(f"{name}: the bench returned non-finite current or pressure samples")
-    w = max(int(round(smoothing_s / ts)) | 1, 1)
-    return HysteresisExperiment(
-        name=name, t=np.asarray(m.t[:n]), command_a=cmd[:n], current_a=cur, pressure_bar=p,
-        current_smooth_a=uniform_filter1d(cur, w, mode="nearest"),
-        pressure_smooth_bar=uniform_filter1d(p, w, mode="nearest"),
-        sweeps=tuple(s for s in sweeps if s.stop <= n), rate_a_per_s=rate_a_per_s)
 
 
 def _main_loop(x: HysteresisExperiment, role: str) -> HysteresisExperiment:
