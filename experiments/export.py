@@ -57,14 +57,21 @@ def package_version() -> str | None:
 
 @functools.lru_cache(maxsize=1)
 def git_commit() -> str | None:
-    """``git rev-parse HEAD`` in the package's directory; None without git or a repository."""
+    """``git rev-parse HEAD`` in the package's directory, with ``-dirty`` appended when
+    tracked files differ from it (the figures then come from code no commit holds); None
+    without git or a repository."""
+    here = Path(__file__).resolve().parent
     try:
-        r = subprocess.run(["git", "rev-parse", "HEAD"], cwd=Path(__file__).resolve().parent,
+        r = subprocess.run(["git", "rev-parse", "HEAD"], cwd=here,
                            capture_output=True, text=True, timeout=10, check=False)
+        sha = r.stdout.strip()
+        if r.returncode != 0 or not re.fullmatch(r"[0-9a-f]{40}", sha):
+            return None
+        d = subprocess.run(["git", "diff", "--quiet", "HEAD", "--"], cwd=here,
+                           capture_output=True, timeout=10, check=False)
     except (OSError, subprocess.SubprocessError):
         return None
-    sha = r.stdout.strip()
-    return sha if r.returncode == 0 and re.fullmatch(r"[0-9a-f]{40}", sha) else None
+    return sha + "-dirty" if d.returncode == 1 else sha
 
 
 def command_unit(config: Any) -> str:

@@ -21,7 +21,7 @@ from identification import block_average, nrmse_fit
 from identification.segments import lockup_index
 from ilc.config import ControllerConfig
 from ilc.contact import crossing_time, detect_contact, slip_at
-from ilc.laws import contact_timing_error, update_inverse_gamma, update_p1
+from ilc.laws import contact_timing_error, secant_step_bar, update_inverse_gamma, update_p1
 from ilc.lowlevel import LowLevelOptimizer, LowLevelResult, ModelSet
 from ilc.model_bank import ModelBank
 from ilc.plausibility import check_measurement
@@ -144,6 +144,8 @@ class LearningController:
         self._last_s1 = math.nan
         self._settled = False
         self._earliest_contact_s = math.nan
+        self._p1_secant: tuple[float, float, float] | None = None
+        """(p1 in bar, s1, 1/gamma) of the last engagement whose s1 the p1 law used."""
         self.command_range: tuple[float, float] | None = None
         self.inactive = {"gamma": 0, "p1": 0}
         """Optimised engagements in a row in which each law had no input."""
@@ -413,7 +415,8 @@ class LearningController:
         laws = self.config.laws
         db = laws.dead_band if widen == 1.0 else min(laws.dead_band * widen, 0.9)
         timing = contact_timing_error(used.t_start_pred_s, t_start, laws, db)
-        inv = update_inverse_gamma(1.0 / self.gamma, used.t_start_pred_s, t_start, laws, db)
+        inv_used, p1_used = 1.0 / self.gamma, self.p1_bar
+        inv = update_inverse_gamma(inv_used, used.t_start_pred_s, t_start, laws, db)
         floor = self.holding_floor_bar()
         if math.isfinite(floor) and inv < floor:
             log.info("1/gamma %.3f bar below the kiss-point floor %.3f bar: clipped", inv, floor)
@@ -422,10 +425,19 @@ class LearningController:
         p1 = update_p1(self.p1_bar, s1, laws, timing=timing,
                        sensitivity_per_bar=self.bank.p1_sensitivity_per_bar(),
                        scaling=self.config.p1_step, dead_band=db)
-        self.p1_bar = min(p1, self.p1_reach_bar())
-        self._track_laws(math.isfinite(timing), math.isfinite(s1) and (
+        p1_ok = math.isfinite(s1) and (
             self.config.p1_step is None or not self.config.p1_step.gate_by_timing
-            or (math.isfinite(timing) and abs(timing) < 1.0)))
+            or (math.isfinite(timing) and abs(timing) < 1.0))
+        if self.config.p1_step is not None and self.config.p1_step.secant and p1_ok:
+            bounded = p1_used + secant_step_bar(p1 - p1_used, p1_used, s1, self._p1_secant,
+                                                inv_used, laws.s1_target)
+            if bounded != p1:
+                log.info("p1 step %+.3f bar bounded to %+.3f bar by the secant of the last "
+                         "two engagements", p1 - p1_used, bounded - p1_used)
+            p1 = bounded
+            self._p1_secant = (p1_used, s1, inv_used)
+        self.p1_bar = min(p1, self.p1_reach_bar())
+        self._track_laws(math.isfinite(timing), p1_ok)
 
     INACTIVE_WARNING = 3
     """Optimised engagements in a row without an input to a law before it is warned about."""
@@ -573,6 +585,7 @@ class LearningController:
             else self._last_s1, "settled": self._settled, "bank": self.bank.state_dict(),
             "earliest_contact_s": None if math.isnan(self._earliest_contact_s)
             else self._earliest_contact_s, "inactive": dict(self.inactive),
+            "p1_secant": None if self._p1_secant is None else list(self._p1_secant),
             "refused_measurements": self.refused_measurements,
             "feasible_params": None if self._feasible_params is None
             else list(self._feasible_params),
@@ -600,6 +613,9 @@ class LearningController:
             ctl.refused_measurements = int(state["refused_measurements"])
             ec = state["earliest_contact_s"]
             ctl._earliest_contact_s = math.nan if ec is None else float(ec)
+            sec = state.get("p1_secant")  # absent in states written before it existed
+            ctl._p1_secant = None if sec is None else (float(sec[0]), float(sec[1]),
+                                                       float(sec[2]))
             ctl.bank.load_state_dict(state["bank"])
             ctl.bank.version = int(state["bank"]["version"])
             fp = state["feasible_params"]

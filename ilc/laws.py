@@ -127,12 +127,21 @@ class P1StepScaling:
         Fall of s1 per bar of p1 for which ``tau_bar`` is tuned, 1/bar. With the slip
         model's own sensitivity the step is scaled by their ratio (clipped to 0.25-4), so one
         tau suits light and heavy loads. 0 switches this part off.
+    secant : bool
+        Bound the step by the secant of the last two engagements (:func:`secant_step_bar`):
+        never further than the p1 at which the measured s1(p1) line reaches s1*. A
+        saturated law whose step is larger than the plant needs otherwise alternates
+        between two p1 for good (measured: 2-cycles of +-0.5 bar on rigid plants whose s1
+        falls 0.14 per bar, three times the reference).
     """
 
     gate_by_timing: bool = True
     reference_sensitivity_per_bar: float = 0.04
+    secant: bool = True
 
     def __post_init__(self) -> None:
+        if not isinstance(self.secant, bool):
+            raise ValueError(f"P1StepScaling.secant must be true or false, got {self.secant!r}")
         if not (_finite(self.reference_sensitivity_per_bar)
                 and self.reference_sensitivity_per_bar >= 0):
             raise ValueError("P1StepScaling.reference_sensitivity_per_bar must be a number "
@@ -219,3 +228,53 @@ def update_p1(p1_bar: float, s1: float, laws: LearningLaws, *, timing: float = 0
     c = saturated((laws.s1_target - s1) / laws.varsigma, db)
     lo, hi = laws.p1_bounds_bar
     return float(np.clip(p1_bar + laws.tau_bar * c * trust * scale, lo, hi))
+
+
+SECANT_MIN_DP_BAR = 0.1
+"""Smallest p1 difference between two engagements from which their secant is taken, bar:
+below it the slip's noise (a few 1e-3) would dominate the measured slope."""
+
+SECANT_MAX_INVERSE_GAMMA_CHANGE = 0.05
+"""Largest relative change of 1/gamma between the two engagements of a secant: where the
+piston model moved more, the contact moved too and s1 did not change by p1 alone."""
+
+
+def secant_step_bar(step_bar: float, p1_bar: float, s1: float,
+                    previous: tuple[float, float, float] | None, inverse_gamma: float,
+                    s1_target: float) -> float:
+    """The p1 step of eq. (3) bounded by the secant through the last two engagements, bar.
+
+    With ``(p1_prev, s1_prev)`` of the previous engagement and ``(p1_bar, s1)`` of this one,
+    the measured fall of s1 per bar is ``m = (s1_prev - s1) / (p1_bar - p1_prev)``. Where
+    ``m > 0`` (s1 falls as p1 rises, as it must) the step is limited in size to the secant
+    step ``|s1 - s1_target| / m``, never changed in sign: the law still decides the
+    direction, the measured plant how far it may go. A plain function of the numbers, no
+    state; no bound without a usable previous engagement.
+
+    Parameters
+    ----------
+    step_bar : float
+        The step of eq. (3), bar.
+    p1_bar, s1 : float
+        p1 used in this engagement (bar) and the slip measured at K1*.
+    previous : tuple of float or None
+        ``(p1_bar, s1, inverse_gamma)`` of the previous engagement with a measured s1.
+    inverse_gamma : float
+        1/gamma used in this engagement (its units).
+    s1_target : float
+        s1*.
+    """
+    if previous is None or not (math.isfinite(step_bar) and math.isfinite(s1)):
+        return step_bar
+    p_prev, s_prev, inv_prev = previous
+    dp = p1_bar - p_prev
+    if not (math.isfinite(dp) and math.isfinite(s_prev) and abs(dp) >= SECANT_MIN_DP_BAR):
+        return step_bar
+    if not (inv_prev > 0 and abs(inverse_gamma / inv_prev - 1.0)
+            <= SECANT_MAX_INVERSE_GAMMA_CHANGE):
+        return step_bar
+    fall_per_bar = (s_prev - s1) / dp
+    if not fall_per_bar > 0:
+        return step_bar
+    reach = abs(s1 - s1_target) / fall_per_bar
+    return float(math.copysign(min(abs(step_bar), reach), step_bar))

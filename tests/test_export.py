@@ -164,6 +164,10 @@ def test_summary_json_has_provenance_configuration_and_learned_models(campaign):
     try:
         head = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True,
                               cwd=Path(__file__).parent, check=True).stdout.strip()
+        changed = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"],
+                                 capture_output=True, text=True, cwd=Path(__file__).parent,
+                                 check=True).stdout.strip()
+        head += "-dirty" if changed else ""
     except (OSError, subprocess.CalledProcessError):
         head = None
     assert s["git_commit"] == head

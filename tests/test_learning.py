@@ -12,6 +12,7 @@ from ilc.laws import (
     P1StepScaling,
     contact_timing_error,
     saturated,
+    secant_step_bar,
     update_inverse_gamma,
     update_p1,
 )
@@ -122,6 +123,35 @@ def test_p1_step_scaled_by_timing_trust_and_load():
     # both parts multiply
     assert update_p1(5.0, 0.85, laws, timing=0.5, sensitivity_per_bar=0.02,
                      scaling=scaling) == pytest.approx(5.0 - 0.5 * 0.5 * 2)
+
+
+def test_secant_bounds_the_step_to_the_measured_line_and_keeps_its_sign():
+    """A plant whose s1 falls 0.14 per bar (three times the reference) under a 0.5 bar step:
+    from s1 = 0.86 (target 0.9) the measured line reaches the target 0.29 bar up, so the
+    law's +0.5 bar becomes +0.29; a step smaller than the secant one is left alone."""
+    prev = (4.35 - 0.5, 0.86 + 0.07, 4.4)  # p1 0.5 bar lower gave s1 0.07 higher
+    assert secant_step_bar(-0.5, 4.35, 0.86, prev, 4.4, 0.9) == pytest.approx(-0.04 / 0.14)
+    assert secant_step_bar(+0.5, 4.35, 0.86, prev, 4.4, 0.9) == pytest.approx(+0.04 / 0.14)
+    assert secant_step_bar(-0.1, 4.35, 0.86, prev, 4.4, 0.9) == -0.1
+    # the 2-cycle it ends: alternating +-0.5 bar steps on that plant shrink to the root
+    p1, s_of = 4.35, (lambda p: 0.9 - 0.14 * (p - 4.6))
+    prev = None
+    for _ in range(6):
+        s1 = s_of(p1)
+        step = -0.5 if s1 < 0.9 else 0.5
+        p1, prev = p1 + secant_step_bar(step, p1, s1, prev, 4.4, 0.9), (p1, s1, 4.4)
+    assert p1 == pytest.approx(4.6, abs=1e-9)
+
+
+@pytest.mark.parametrize("prev, inv", [
+    (None, 4.4),                        # no previous engagement
+    ((4.30, 0.87, 4.4), 4.4),           # p1 moved by less than SECANT_MIN_DP_BAR
+    ((3.85, 0.83, 4.4), 4.4),           # s1 rose with p1: not a usable slope
+    ((3.85, 0.93, 4.0), 4.4),           # 1/gamma moved 10 %: the contact moved too
+    ((3.85, float("nan"), 4.4), 4.4),
+])
+def test_secant_leaves_the_step_where_the_slope_is_not_measured(prev, inv):
+    assert secant_step_bar(-0.5, 4.35, 0.86, prev, inv, 0.9) == -0.5
 
 
 def test_update_p1_options_are_keyword_only():
@@ -237,3 +267,13 @@ def test_crossing_time_interpolates_the_last_downward_crossing():
     with_nan = s.copy()
     with_nan[700] = np.nan  # an undefined sample counts as above the level
     assert crossing_time(t, with_nan, 0.03) == pytest.approx(0.701, abs=1e-9)
+
+
+def test_secant_switch_from_a_config_table():
+    """``[controller.p1_step] secant = false`` turns the bound off; a non-bool is refused
+    with the field's name (the config loader turns that into exit 2)."""
+    from experiments.config import controller_config
+    assert controller_config({}).p1_step.secant is True
+    assert controller_config({"p1_step": {"secant": False}}).p1_step.secant is False
+    with pytest.raises(ValueError, match="secant"):
+        controller_config({"p1_step": {"secant": "yes"}})
