@@ -45,6 +45,7 @@ once per sweep (two tasks that run first) and kept in ``feedforward_tuned.json``
 from __future__ import annotations
 
 import concurrent.futures as cf
+import contextlib
 import logging
 import math
 import sys
@@ -144,14 +145,42 @@ def check_row(condition: Condition, result: Any) -> dict[str, Any]:
     return row
 
 
+TAGGED_LOGGERS = frozenset({"ilc", "identification", "plant", "experiments", "clutch_ilc"})
+"""Top-level loggers whose records a sweep task tags with its condition's name."""
+
+
+@contextlib.contextmanager
+def tagged_logs(name: str):
+    """Within the block, every record of this package's loggers reads ``[name] message``.
+
+    A sweep's workers share one terminal; without the tag nobody can tell which of a hundred
+    plants refused a model update. Records of other libraries pass unchanged.
+    """
+    old = logging.getLogRecordFactory()
+
+    def factory(*args: Any, **kwargs: Any) -> logging.LogRecord:
+        rec = old(*args, **kwargs)
+        if isinstance(rec.msg, str) and rec.name.split(".")[0] in TAGGED_LOGGERS:
+            rec.msg = f"[{name}] {rec.msg}"
+        return rec
+
+    logging.setLogRecordFactory(factory)
+    try:
+        yield
+    finally:
+        logging.setLogRecordFactory(old)
+
+
 def _safe(runner: Callable[..., dict], condition: Condition, args: tuple, kwargs: dict,
           out_root: str | Path) -> dict[str, Any]:
     """Run ``runner`` in the worker; an exception or a bad return becomes a ``failed`` row.
 
-    The traceback (or the bad return) goes to ``out_root/<name>/error.txt``.
+    The traceback (or the bad return) goes to ``out_root/<name>/error.txt``; the task's log
+    records carry the condition's name (:func:`tagged_logs`).
     """
     try:
-        result = runner(condition, *args, **kwargs)
+        with tagged_logs(condition.name):
+            result = runner(condition, *args, **kwargs)
         error: BaseException | str | None = bad_return(result)
         trace = f"{error}\n"
     except TASK_ERRORS as exc:
@@ -171,8 +200,10 @@ def _safe_baselines(condition: Condition, out_root: str, tuned: dict, budget: in
                     ilc_iterations: int, jerk_limit: float) -> list[dict[str, Any]]:
     """:func:`run_condition_baselines`, an exception turned into ``failed`` rows."""
     try:
-        return run_condition_baselines(condition, out_root, tuned, budget=budget,
-                                       ilc_iterations=ilc_iterations, jerk_limit=jerk_limit)
+        with tagged_logs(condition.name):
+            return run_condition_baselines(condition, out_root, tuned, budget=budget,
+                                           ilc_iterations=ilc_iterations,
+                                           jerk_limit=jerk_limit)
     except TASK_ERRORS as exc:
         return _failed_baselines(condition, jerk_limit, f"{type(exc).__name__}: {exc}")
 

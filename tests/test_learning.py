@@ -277,3 +277,23 @@ def test_secant_switch_from_a_config_table():
     assert controller_config({"p1_step": {"secant": False}}).p1_step.secant is False
     with pytest.raises(ValueError, match="secant"):
         controller_config({"p1_step": {"secant": "yes"}})
+
+
+def test_secant_memory_survives_a_checkpoint():
+    """The secant needs the previous engagement's (p1, s1, 1/gamma): a resumed campaign must
+    have it, and a state written before it existed loads without it (no bound next time)."""
+    import json
+
+    from experiments.campaign import new_campaign, run_campaign
+    from ilc.controller import LearningController
+
+    bench, st = new_campaign(iterations=3, temperature_c=40.0, inertia_kgm2=8.4, seed=0)
+    run_campaign(bench, state=st, plots=False)
+    ctl = st.controller
+    assert ctl._p1_secant is not None and all(math.isfinite(v) for v in ctl._p1_secant)
+    p1_prev, s1_prev, inv_prev = ctl._p1_secant
+    assert 1.0 <= p1_prev <= 20.0 and 0.0 < s1_prev < 1.0 and inv_prev > 0.0
+    state = json.loads(json.dumps(ctl.state_dict()))
+    assert LearningController.from_state_dict(state)._p1_secant == ctl._p1_secant
+    del state["p1_secant"]
+    assert LearningController.from_state_dict(state)._p1_secant is None

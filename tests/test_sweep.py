@@ -244,3 +244,19 @@ def test_cli_sweep_with_baselines_report_and_figure(tmp_path, capsys):
     assert main(["report", "--sweep", str(out)]) == 0
     assert (out / "report.md").read_text() == report
     capsys.readouterr()
+
+
+def test_sweep_task_logs_carry_the_condition_name(caplog):
+    """A hundred plants' warnings on one terminal: each names its plant; other libraries'
+    records and records after the task are left alone."""
+    import logging
+
+    from experiments.sweep import tagged_logs
+
+    with caplog.at_level(logging.INFO):
+        with tagged_logs("plant_007"):
+            logging.getLogger("ilc").warning("slip model update refused: fit %.1f %%", -3.3)
+            logging.getLogger("distributed.worker").warning("heartbeat")
+        logging.getLogger("ilc").warning("after")
+    msgs = [r.getMessage() for r in caplog.records]
+    assert msgs == ["[plant_007] slip model update refused: fit -3.3 %", "heartbeat", "after"]
