@@ -763,6 +763,13 @@ def format_summary(state: CampaignState, out: Path) -> str:
         lines.append(f"from the sensors: {_convergence(s['converged_iteration_measured'], n)}"
                      f"; final engagement {_num(s['final_engagement_time_measured_s'], 0, 3)}"
                      f" s, jerk {_num(s['final_max_abs_jerk_measured'], 0, 0)} rad/s^3")
+    if state.controller.period_timed_speeds and (
+            s["converged_iteration"] is None or s.get("converged_iteration_measured") is None):
+        lines += textwrap.wrap(
+            "note: the speed sensors are period-timed (tooth wheels): the contact and the "
+            "jerk are seen through them late and coarsely, and on such benches, above all "
+            "with a compliant driveline, the controller does not yet converge reliably "
+            "(README: 'Any clutch: what holds today').", 100)
     return "\n".join(lines)
 
 

@@ -146,6 +146,9 @@ class LearningController:
         self._earliest_contact_s = math.nan
         self._p1_secant: tuple[float, float, float] | None = None
         """(p1 in bar, s1, 1/gamma) of the last engagement whose s1 the p1 law used."""
+        self.period_timed_speeds = False
+        """Whether a measured speed was period-timed (a tooth wheel) and re-timed
+        (:mod:`ilc.speeds`): contact and jerk seen through it are coarse."""
         self.command_range: tuple[float, float] | None = None
         self.inactive = {"gamma": 0, "p1": 0}
         """Optimised engagements in a row in which each law had no input."""
@@ -488,6 +491,9 @@ class LearningController:
         if check.verdict == "repaired":
             log.info("measurement repaired: %s", check.summary())
         measurement = condition_measurement(check.measurement)
+        if measurement is not check.measurement and not self.period_timed_speeds:
+            log.info("speed sensors period-timed (tooth wheels): readings re-timed")
+            self.period_timed_speeds = True
         u, p, s = model_data(measurement, plan.command, ts)
         if not (np.all(np.isfinite(p)) and np.all(np.isfinite(s))):
             log.warning("measurement has NaN samples: models and learning laws left unchanged")
@@ -586,6 +592,7 @@ class LearningController:
             "earliest_contact_s": None if math.isnan(self._earliest_contact_s)
             else self._earliest_contact_s, "inactive": dict(self.inactive),
             "p1_secant": None if self._p1_secant is None else list(self._p1_secant),
+            "period_timed_speeds": self.period_timed_speeds,
             "refused_measurements": self.refused_measurements,
             "feasible_params": None if self._feasible_params is None
             else list(self._feasible_params),
@@ -613,6 +620,7 @@ class LearningController:
             ctl.refused_measurements = int(state["refused_measurements"])
             ec = state["earliest_contact_s"]
             ctl._earliest_contact_s = math.nan if ec is None else float(ec)
+            ctl.period_timed_speeds = bool(state.get("period_timed_speeds", False))
             sec = state.get("p1_secant")  # absent in states written before it existed
             ctl._p1_secant = None if sec is None else (float(sec[0]), float(sec[1]),
                                                        float(sec[2]))

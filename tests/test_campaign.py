@@ -385,3 +385,22 @@ def test_the_bench_preset_is_chosen_by_option_or_file(tmp_path):
     grid = expand_grid([40.0], [8.4, 28.6], 2, 0, base="transmission")
     assert all(c.bench_config().speed_sensor == "tooth_wheel" for c in grid[:2])
     assert {c.base for c in grid} == {"transmission"}
+
+
+@pytest.mark.parametrize("preset, period_timed", [("transmission", True), ("default", False)])
+def test_summary_names_tooth_wheels_where_the_campaign_did_not_converge(preset, period_timed,
+                                                                        tmp_path):
+    """Tooth wheels are detected from the readings (held, edge-updated); a campaign that did
+    not converge on them says so and points to the README; the flag survives a checkpoint."""
+    from experiments.campaign import format_summary
+    from plant import bench_preset
+
+    bench, st = new_campaign(iterations=2, temperature_c=40.0, inertia_kgm2=8.4, seed=0,
+                             bench_config=bench_preset(preset))
+    run_campaign(bench, state=st, plots=False)
+    assert st.controller.period_timed_speeds is period_timed
+    text = format_summary(st, tmp_path)
+    assert ("period-timed" in text) is period_timed  # 2 iterations: neither converges
+    twin = LearningController.from_state_dict(
+        json.loads(json.dumps(st.controller.state_dict())))
+    assert twin.period_timed_speeds is period_timed
