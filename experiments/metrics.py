@@ -35,7 +35,7 @@ import math
 import numpy as np
 from scipy import signal
 
-from plant.interface import Engagement
+from plant.interface import Engagement, normalized_slip
 
 SYNC_SLIP = 0.01
 """Slip below which the clutch counts as synchronised (DESIGN.md)."""
@@ -56,20 +56,24 @@ def _first_command_time(e: Engagement) -> float:
     return float(nz[0] * e.command_sample_time_s) if nz.size else math.nan
 
 
+def _synchronised_s(t: np.ndarray, slip: np.ndarray, sync_slip: float) -> float:
+    """Time of the first sample from which ``slip`` stays below ``sync_slip``, s (NaN: it
+    does not by the end of the record)."""
+    above = np.flatnonzero(slip >= sync_slip)
+    if above.size == 0:
+        return float(t[0])
+    if above[-1] == slip.size - 1:
+        return math.nan
+    return float(t[above[-1] + 1])
+
+
 def engagement_time_s(e: Engagement, sync_slip: float = SYNC_SLIP) -> float:
     """Time from the first non-zero command until the true slip stays below ``sync_slip``.
 
     Returns NaN when the clutch has not synchronised for good by the end of the record.
     """
     tr = _truth(e)
-    above = np.flatnonzero(tr.slip >= sync_slip)
-    if above.size == 0:
-        k = 0
-    elif above[-1] == tr.slip.size - 1:
-        return math.nan
-    else:
-        k = above[-1] + 1
-    return float(tr.t[k] - _first_command_time(e))
+    return _synchronised_s(tr.t, tr.slip, sync_slip) - _first_command_time(e)
 
 
 def jerk_rad_s3(e: Engagement, cutoff_hz: float = JERK_FILTER_HZ) -> np.ndarray:
@@ -322,20 +326,51 @@ def reconstruct_speed(t_s: np.ndarray, speed_rad_s: np.ndarray) -> np.ndarray:
     return np.interp(t, np.asarray(xs), np.asarray(ys))
 
 
+def _reconstructed(e: Engagement) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Sample times (s) and both measured speeds through :func:`reconstruct_speed` (rad/s)."""
+    m = e.measurement
+    t = np.asarray(m.t, dtype=float)
+    return t, reconstruct_speed(t, m.speed_in_rad_s), reconstruct_speed(t, m.speed_out_rad_s)
+
+
+def _filtered_slip(t: np.ndarray, slip: np.ndarray, cutoff_hz: float) -> np.ndarray:
+    s = _fill_gaps(slip)
+    if t.size < 3 or not np.isfinite(s).all():
+        return s
+    return _lowpass(s, float(t[1] - t[0]), cutoff_hz)
+
+
+def _engagement_time(e: Engagement, t: np.ndarray, s: np.ndarray, sync_slip: float) -> float:
+    if s.size == 0 or not np.isfinite(s).all():
+        return math.nan
+    return _synchronised_s(t, s, sync_slip) - _first_command_time(e)
+
+
+def _contact_time(t: np.ndarray, slip: np.ndarray, level: float) -> float:
+    k = np.flatnonzero(slip < level)
+    return float(t[k[0]]) if k.size else math.nan
+
+
+def _jerk(t: np.ndarray, w_out: np.ndarray, cutoff_hz: float) -> np.ndarray:
+    if t.size < 3 or not np.isfinite(w_out).all():
+        return np.full(t.shape, np.nan)
+    dt = float(t[1] - t[0])
+    return np.gradient(_lowpass(np.gradient(w_out, dt), dt, cutoff_hz), dt)
+
+
+def _max_jerk_after(t: np.ndarray, w_out: np.ndarray, tc: float, cutoff_hz: float) -> float:
+    if not math.isfinite(tc):
+        return math.nan
+    vals = np.abs(_jerk(t, w_out, cutoff_hz)[t >= tc])
+    return float(np.max(vals)) if vals.size and np.isfinite(vals).all() else math.nan
+
+
 def measured_slip(e: Engagement, cutoff_hz: float = JERK_FILTER_HZ) -> np.ndarray:
     """The measured slip at the evaluation bandwidth: :func:`reconstruct_speed` of both
     speeds, the normalised slip, then the 10 Hz zero-phase low pass of :func:`jerk_rad_s3`
     (dimensionless; NaN where the input speed is not positive, interpolated over)."""
-    m = e.measurement
-    t = np.asarray(m.t, dtype=float)
-    w_in = reconstruct_speed(t, m.speed_in_rad_s)
-    w_out = reconstruct_speed(t, m.speed_out_rad_s)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        s = np.where(w_in > 0, (w_in - w_out) / w_in, np.nan)
-    s = _fill_gaps(s)
-    if t.size < 3 or not np.isfinite(s).all():
-        return s
-    return _lowpass(s, float(t[1] - t[0]), cutoff_hz)
+    t, w_in, w_out = _reconstructed(e)
+    return _filtered_slip(t, normalized_slip(w_in, w_out), cutoff_hz)
 
 
 def engagement_time_measured_s(e: Engagement, sync_slip: float = SYNC_SLIP,
@@ -350,18 +385,8 @@ def engagement_time_measured_s(e: Engagement, sync_slip: float = SYNC_SLIP,
     non-zero command; NaN when it does not by the end of the record. Error against the true
     one on the simulator: module notes.
     """
-    s = measured_slip(e, cutoff_hz)
     t = np.asarray(e.measurement.t, dtype=float)
-    if s.size == 0 or not np.isfinite(s).all():
-        return math.nan
-    above = np.flatnonzero(s >= sync_slip)
-    if above.size == 0:
-        k = 0
-    elif above[-1] == s.size - 1:
-        return math.nan
-    else:
-        k = above[-1] + 1
-    return float(t[k] - _first_command_time(e))
+    return _engagement_time(e, t, measured_slip(e, cutoff_hz), sync_slip)
 
 
 def measured_contact_time_s(e: Engagement, level: float = CONTACT_SLIP) -> float:
@@ -372,14 +397,8 @@ def measured_contact_time_s(e: Engagement, level: float = CONTACT_SLIP) -> float
     It comes a few ms after the piston's contact, or before it where drag turns the output
     faster than 1 % of the input; the jerk there is small either way.
     """
-    m = e.measurement
-    t = np.asarray(m.t, dtype=float)
-    w_in = reconstruct_speed(t, m.speed_in_rad_s)
-    w_out = reconstruct_speed(t, m.speed_out_rad_s)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        s = np.where(w_in > 0, (w_in - w_out) / w_in, np.nan)
-    k = np.flatnonzero(s < level)
-    return float(t[k[0]]) if k.size else math.nan
+    t, w_in, w_out = _reconstructed(e)
+    return _contact_time(t, normalized_slip(w_in, w_out), level)
 
 
 def jerk_measured_rad_s3(e: Engagement, cutoff_hz: float = JERK_FILTER_HZ) -> np.ndarray:
@@ -392,11 +411,7 @@ def jerk_measured_rad_s3(e: Engagement, cutoff_hz: float = JERK_FILTER_HZ) -> np
     """
     m = e.measurement
     t = np.asarray(m.t, dtype=float)
-    w = reconstruct_speed(t, m.speed_out_rad_s)
-    if t.size < 3 or not np.isfinite(w).all():
-        return np.full(t.shape, np.nan)
-    dt = float(t[1] - t[0])
-    return np.gradient(_lowpass(np.gradient(w, dt), dt, cutoff_hz), dt)
+    return _jerk(t, reconstruct_speed(t, m.speed_out_rad_s), cutoff_hz)
 
 
 def max_abs_jerk_measured(e: Engagement, cutoff_hz: float = JERK_FILTER_HZ) -> float:
@@ -404,24 +419,25 @@ def max_abs_jerk_measured(e: Engagement, cutoff_hz: float = JERK_FILTER_HZ) -> f
     :func:`jerk_measured_rad_s3` from :func:`measured_contact_time_s` on, rad/s^3 (NaN
     without it). Error against the true (load's) one on the simulator: module notes.
     """
-    tc = measured_contact_time_s(e)
-    if not math.isfinite(tc):
-        return math.nan
-    jerk = jerk_measured_rad_s3(e, cutoff_hz)
-    after = np.asarray(e.measurement.t) >= tc
-    vals = np.abs(jerk[after])
-    return float(np.max(vals)) if vals.size and np.isfinite(vals).all() else math.nan
+    t, w_in, w_out = _reconstructed(e)
+    tc = _contact_time(t, normalized_slip(w_in, w_out), CONTACT_SLIP)
+    return _max_jerk_after(t, w_out, tc, cutoff_hz)
 
 
 def measured_metrics(e: Engagement) -> dict[str, float]:
     """The figures of :data:`MEASURED_COLUMNS` from the sensors alone (s, rad/s^3, s).
 
     Filled for every engagement, with truth or without; NaN where not reached (no
-    synchronisation, the output never moving) or the sensors give nothing usable.
+    synchronisation, the output never moving) or the sensors give nothing usable. Each
+    speed is reconstructed once for all three.
     """
-    return {"engagement_time_measured_s": engagement_time_measured_s(e),
-            "max_abs_jerk_measured": max_abs_jerk_measured(e),
-            "t_contact_measured_s": measured_contact_time_s(e)}
+    t, w_in, w_out = _reconstructed(e)
+    slip = normalized_slip(w_in, w_out)
+    tc = _contact_time(t, slip, CONTACT_SLIP)
+    return {"engagement_time_measured_s": _engagement_time(
+                e, t, _filtered_slip(t, slip, JERK_FILTER_HZ), SYNC_SLIP),
+            "max_abs_jerk_measured": _max_jerk_after(t, w_out, tc, JERK_FILTER_HZ),
+            "t_contact_measured_s": tc}
 
 
 def measured_vs_true(e: Engagement) -> dict[str, float]:
