@@ -189,6 +189,8 @@ def test_export_functions_are_what_the_methods_return(name):
     assert json.dumps(d, sort_keys=True) == json.dumps(m.to_dict(), sort_keys=True)
     assert model_from_dict(json.loads(json.dumps(d)), cls=OutputErrorModel) == \
         OutputErrorModel.from_dict(d) == m
+    back = model_from_dict(json.loads(json.dumps(d)))  # the public function needs no class
+    assert type(back) is OutputErrorModel and back == m
     mat_f, mat_m = model_to_matlab(m), m.to_matlab()
     assert list(mat_f) == list(mat_m)
     for key, val in mat_f.items():
