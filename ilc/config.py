@@ -21,8 +21,7 @@ import numpy as np
 
 from ilc.laws import LearningLaws, P1StepScaling
 from ilc.lowlevel.spec import LPSpec, SolverOptions
-
-COMMAND_KINDS = ("current", "pressure")
+from plant.interface import COMMAND_KINDS
 
 
 def _finite(v: object) -> bool:
@@ -178,7 +177,8 @@ class LockupTail:
 
 @dataclass(frozen=True)
 class KissFloor:
-    """1/gamma stays at least ``margin_bar`` above the slip model's kiss point.
+    """The holding pressure the piston model arrives with (``LPSpec.holding_factor``/gamma)
+    stays at least ``margin_bar`` above the slip model's kiss point.
 
     Below the kiss point the real piston would stop short of the plates and creep in only
     when the pressure ramps up after K1-N: a late, ill-detected contact that sends eq. (2)

@@ -197,16 +197,15 @@ class LearningController:
     def holding_floor_bar(self) -> float:
         """Lowest 1/gamma, bar (:class:`~ilc.config.KissFloor`; NaN: no floor).
 
-        At the predicted contact (1d) holds the pressure at most (1 + eps / 2 pi f) / gamma;
-        this keeps that at the kiss point plus the margin.
+        At the predicted contact (1d) holds the pressure at most
+        :attr:`~ilc.lowlevel.spec.LPSpec.holding_factor` / gamma; this keeps that at the
+        kiss point plus the margin.
         """
         ext = self.config.kiss_floor
         kiss = self.kiss_point_bar()
         if ext is None or not math.isfinite(kiss):
             return math.nan
-        lp = self.config.lp
-        factor = lp.z_final + lp.epsilon_per_s / (2.0 * math.pi * lp.piston_pole_hz)
-        return (kiss + ext.margin_bar) / factor
+        return (kiss + ext.margin_bar) / self.config.lp.holding_factor
 
     def p1_reach_bar(self) -> float:
         """Largest p1 the command can produce, bar: the pressure bound, and for a pressure
@@ -223,12 +222,7 @@ class LearningController:
         tail = self.config.tail
         if result.slip is None or tail is None:
             return None
-        s = np.nan_to_num(result.slip, nan=1.0)
-        above = np.flatnonzero(s > tail.sync_slip)
-        if above.size == 0:
-            return 0
-        k = int(above[-1]) + 1
-        return k if k < s.size else None
+        return lockup_index(result.slip, threshold=tail.sync_slip)
 
     def lp_samples(self, horizon: int, sync_index: int | None) -> int:
         """LP command samples applied before the tail (cut after the predicted sync)."""

@@ -73,13 +73,11 @@ from dataclasses import dataclass, fields, replace
 import numpy as np
 from scipy.ndimage import median_filter
 
-from plant.interface import Measurement
+from plant.interface import COMMAND_KINDS, Measurement, normalized_slip
 
 CHANNELS = ("pressure_bar", "current_a", "speed_in_rad_s", "speed_out_rad_s", "temperature_c")
 """Channels checked (the measurement's fields other than ``t``)."""
 SPEEDS = ("speed_in_rad_s", "speed_out_rad_s")
-VERDICTS = ("ok", "repaired", "refused")
-COMMAND_KINDS = ("pressure", "current")
 
 
 @dataclass(frozen=True)
@@ -489,9 +487,7 @@ class _Checker:
                      f"{why}")
 
     def _slip(self) -> np.ndarray:
-        w_in, w_out = self.x["speed_in_rad_s"], self.x["speed_out_rad_s"]
-        with np.errstate(divide="ignore", invalid="ignore"):
-            return np.where(w_in > 0, (w_in - w_out) / w_in, np.nan)
+        return normalized_slip(self.x["speed_in_rad_s"], self.x["speed_out_rad_s"])
 
     @staticmethod
     def _constant_runs(x: np.ndarray, min_len: int) -> list[tuple[int, int]]:

@@ -393,8 +393,7 @@ class LPStructure:
         col_lower[p1_col] = col_upper[p1_col] = data.p1_bar
         lo, hi = self.approach_cols
         if hi > lo:  # approach: 2 pi f (gamma p - z) <= eps with z <= z_final
-            hold = spec.z_final + spec.epsilon_per_s / spec.piston_w_rad_s
-            col_upper[lo:hi] = np.minimum(col_upper[lo:hi], hold / data.gamma)
+            col_upper[lo:hi] = np.minimum(col_upper[lo:hi], spec.holding_factor / data.gamma)
         if math.isfinite(data.p_contact_max_bar):  # the pressure the plates are met with
             c = self.offsets["p"] + self.contact_index
             col_upper[c] = min(col_upper[c], data.p_contact_max_bar)

@@ -101,7 +101,8 @@ class Landing:
 
 @dataclass(frozen=True)
 class FillCap:
-    """A lower command bound before the predicted contact K1-N, command units.
+    """An upper command bound (at most ``u_ub``) before the predicted contact K1-N, command
+    units.
 
     It limits the pressure a piston that arrives early can carry into the plates.
     """
@@ -221,6 +222,12 @@ class LPSpec:
     def piston_w_rad_s(self) -> float:
         """Pole of the piston model, rad/s."""
         return 2.0 * math.pi * self.piston_pole_hz
+
+    @property
+    def holding_factor(self) -> float:
+        """``z_final + epsilon / (2 pi f)``: (1d) with (1e) let the piston model arrive with
+        its input at most this over gamma (the approach bound and the kiss floor use it)."""
+        return self.z_final + self.epsilon_per_s / self.piston_w_rad_s
 
     @property
     def fill_u_max(self) -> float:
