@@ -24,7 +24,8 @@ engagement into the filling / slip segments the three models are estimated from)
 
 from .estimator import BatchRecursiveOE, UpdateReport
 from .estimator_state import EstimatorSnapshot
-from .export import model_from_dict, model_to_control, model_to_dict, model_to_matlab
+from .export import model_from_dict as _model_from_dict
+from .export import model_to_control, model_to_dict, model_to_matlab
 from .oe_model import OutputErrorModel, nrmse_fit
 from .segments import (
     EngagementSegments,
@@ -34,6 +35,13 @@ from .segments import (
     split_engagement,
 )
 from .validation import Comparison, ResidualAnalysis, compare, residual_analysis
+
+
+def model_from_dict(d, *, cls: type = OutputErrorModel) -> OutputErrorModel:
+    """:func:`identification.export.model_from_dict`, building an :class:`OutputErrorModel`
+    unless another class is given."""
+    return _model_from_dict(d, cls=cls)
+
 
 __all__ = [
     "BatchRecursiveOE",

@@ -49,7 +49,7 @@ def model_to_dict(model: Any) -> dict[str, Any]:
     --------
     >>> from identification import OutputErrorModel
     >>> m = OutputErrorModel([0.5], [-0.5], 1, sample_time_s=0.01)
-    >>> model_from_dict(model_to_dict(m)) == m
+    >>> model_from_dict(model_to_dict(m), cls=OutputErrorModel) == m
     True
     """
     return {
@@ -64,7 +64,7 @@ def model_to_dict(model: Any) -> dict[str, Any]:
 
 
 def model_from_dict(
-    d: Mapping[str, Any], *, cls: type | None = None
+    d: Mapping[str, Any], *, cls: type
 ) -> Any:
     """Model from a dict written by :func:`model_to_dict` (e.g. after ``json.load``).
 
@@ -74,9 +74,9 @@ def model_from_dict(
         Keys ``structure`` (must be ``"output-error"``), ``b`` (non-empty list of numbers),
         ``f`` (list of numbers, may be empty), ``nk`` (int >= 0), ``sample_time_s`` (> 0),
         ``u_offset``, ``y_offset`` (numbers); no other keys.
-    cls : type, optional
-        The class to build (a subclass, for :meth:`OutputErrorModel.from_dict`); default
-        :class:`~identification.oe_model.OutputErrorModel`.
+    cls : type
+        The class to build (a subclass, for :meth:`OutputErrorModel.from_dict`);
+        ``identification.model_from_dict`` defaults it to :class:`OutputErrorModel`.
 
     Returns
     -------
@@ -88,9 +88,6 @@ def model_from_dict(
         A missing or unknown key, a value of the wrong type (a string, a bool, a float
         ``nk``, a nested list) or a non-finite number; the message names the key.
     """
-    if cls is None:
-        from identification.oe_model import OutputErrorModel  # oe_model imports this module
-        cls = OutputErrorModel
     if not isinstance(d, Mapping):
         raise ValueError(f"expected a dict, got {type(d).__name__}")
     missing = [k for k in _DICT_KEYS if k not in d]
