@@ -59,8 +59,9 @@ COMMAND_SAMPLE_TIME_S = 0.01
 """Sample time of every baseline command, s (the learning controller's)."""
 
 PRESSURE_COMMAND_MAX_BAR = 12.0
-"""Largest pressure command of the pressure baselines, bar (the learning controller's bound
-for a pressure command, ``ilc.controller.pressure_controller_config``)."""
+"""Largest pressure command of the pressure baselines, bar (the level of the shipped
+controller's lock-up tail, ``ilc.presets.default("pressure").tail.level``: the clamping
+pressure; its LP may command up to ``lp.u_ub`` = 16 bar)."""
 
 DEFAULT_BUDGET = 800
 """Engagements per yardstick search (~4-6 s for a current command)."""

@@ -309,18 +309,13 @@ def fit_main_loop(current_a: np.ndarray, pressure_bar: np.ndarray, branch: str,
     p = np.asarray(pressure_bar, dtype=float)
     if c.size < degree + 2:
         raise ValueError(f"{branch} main loop: only {c.size} samples to fit")
-    if weights is None:
-        coef = np.polynomial.polynomial.Polynomial.fit(c, p, degree).convert().coef[::-1]
-        res = p - np.polyval(coef, c)
-        rms = float(np.sqrt(np.mean(res ** 2)))
-    else:
-        w = np.asarray(weights, dtype=float)
-        if w.shape != c.shape or not np.all(w > 0) or not np.all(np.isfinite(w)):
-            raise ValueError(f"{branch} main loop: weights must be positive, one per sample")
-        coef = np.polynomial.polynomial.Polynomial.fit(c, p, degree,
-                                                       w=np.sqrt(w)).convert().coef[::-1]
-        res = p - np.polyval(coef, c)
-        rms = float(np.sqrt(np.average(res ** 2, weights=w)))
+    w = np.ones_like(c) if weights is None else np.asarray(weights, dtype=float)
+    if w.shape != c.shape or not np.all(w > 0) or not np.all(np.isfinite(w)):
+        raise ValueError(f"{branch} main loop: weights must be positive, one per sample")
+    coef = np.polynomial.polynomial.Polynomial.fit(c, p, degree,
+                                                   w=np.sqrt(w)).convert().coef[::-1]
+    res = p - np.polyval(coef, c)
+    rms = float(np.sqrt(np.average(res ** 2, weights=w)))
     return MainLoopFit(branch=branch, coefficients=tuple(float(x) for x in coef),
                        current_range_a=(float(c.min()), float(c.max())), rms_error_bar=rms,
                        max_abs_error_bar=float(np.max(np.abs(res))), n_points=int(c.size))
@@ -449,8 +444,8 @@ def run_experiment_3(bench: Bench, ascending: MainLoopFit, descending: MainLoopF
 
     For each size the current steps (in one sample) through the pressures ``low_bar``,
     ``low_bar + size``, ... up to ``high_bar`` (at most ``max_steps`` steps up, where
-    given) and back down, each level held ``hold_s``; the currents are the mean of the two
-    main-loop inverses. The landing
+    given, and at least 2) and back down, each level held ``hold_s``; the currents are the
+    mean of the two main-loop inverses. The landing
     ``f = (p - t(c)) / (s(c) - t(c))`` is taken from the means of the measured current and
     pressure over the last ``window_s`` of every hold (the first step of each staircase
     direction is skipped: the state before it is not known).
@@ -743,7 +738,7 @@ _SCALARS = ("dead_zone_current_a", "hysteresis_width_bar", "hysteresis_max_bar",
 
 
 def characterisation_to_arrays(char: ValveCharacterisation) -> dict[str, np.ndarray]:
-    """The tables and figures of ``char`` as numeric and string arrays, no objects.
+    """The tables and figures of ``char`` as float arrays, no objects.
 
     What :func:`characterisation_from_arrays` needs (``numpy.savez`` them and read them
     back with ``allow_pickle=False``); the raw experiments are not kept.

@@ -204,7 +204,7 @@ def characterise_valve_quick(bench: Bench, *, degree: int = 4, rate_a_per_s: flo
     Experiments 1 and 2 traverse the main loops 11 times each at ``rate_a_per_s`` (about
     1560 s of bench time with the defaults); their inner curves carry information only
     where they leave the loop they were on, and then follow the other main loop. Here
-    (:func:`run_quick_experiment`, about 135 s) the main loops are traversed once each at
+    (:func:`run_quick_experiment`, about 146 s) the main loops are traversed once each at
     the same rate, with a short excursion at every peak (on the way up) and every minimum
     (on the way down):
 
@@ -235,6 +235,9 @@ def characterise_valve_quick(bench: Bench, *, degree: int = 4, rate_a_per_s: flo
         Steps per direction and size of experiment 3 (:func:`run_experiment_3`).
     excursion_a, excursion_rate_a_per_s, rejoin_a : float
         Of :func:`excursion_command`: depth (A), slew rate (A/s), return point (A).
+    excursion_span_bar : float
+        How far from its extremum an excursion's samples enter the Factor tables, bar
+        (:data:`QUICK_EXCURSION_SPAN_BAR`).
 
     Returns
     -------

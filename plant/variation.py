@@ -13,7 +13,7 @@ import dataclasses
 from dataclasses import dataclass
 from typing import Any
 
-from plant.config import BenchConfig, _is_number, shaft_for_mode
+from plant.config import TOOTH_WHEEL_TEETH_RANGE, BenchConfig, _is_number, shaft_for_mode
 
 VARIATION_SPREADS: dict[str, tuple[str, float, float]] = {
     # field: (kind, low, high); "scale" multiplies the base value, "uniform" draws the value
@@ -45,7 +45,7 @@ class DrivelineSpreads:
     mode_frequency_hz: tuple[float, float] = (5.0, 20.0)     # transmission first modes
     damping_ratio: tuple[float, float] = (0.05, 0.20)
     hub_inertia_kgm2: tuple[float, float] = (0.5, 2.0)       # a light hub: 2-25 % of J_L
-    tooth_wheel_teeth: tuple[int, int] = (30, 120)
+    tooth_wheel_teeth: tuple[int, int] = TOOTH_WHEEL_TEETH_RANGE
     tooth_wheel_edge_error_pitches: tuple[float, float] = (0.001, 0.005)  # 0.1-0.5 %
     governed_probability: float = 0.5
     input_inertia_kgm2: tuple[float, float] = (1.5, 5.0)     # engine or motor and drum
@@ -155,7 +155,7 @@ def random_config(seed: int, base: BenchConfig | None = None,
         ``{field: ("scale" | "uniform", low, high)}``, each factor or value drawn uniformly in
         [low, high], plus optionally ``"driveline": DrivelineSpreads(...)`` for the
         categorical part. Default: :data:`VARIATION_SPREADS` and :data:`DRIVELINE_SPREADS`,
-        so about half of the plants are compliant with tooth wheels. A dict without the
+        so about 60 % of the plants are compliant with tooth wheels. A dict without the
         ``"driveline"`` key (e.g. ``VARIATION_SPREADS`` itself) varies only its fields, as
         before the driveline existed; the continuous draws of a seed are the same either way.
     """
