@@ -24,7 +24,7 @@ from typing import Any
 
 import numpy as np
 
-from experiments.checkpoint import CampaignState
+from experiments.checkpoint import JSON_NAME, CampaignState
 from experiments.export import iteration_record
 from experiments.metrics import (
     MEASURED_COLUMNS,
@@ -56,7 +56,7 @@ when the files are written). ``pressure_fit_pct`` / ``slip_fit_pct`` are the fit
 LP's plan, ``engagement_duration_s`` the length of the record (the command with its lock-up
 tail), not the engagement time."""
 
-CHECKPOINT = "checkpoint.json"
+CHECKPOINT = JSON_NAME
 """The checkpoint's file (with ``checkpoint.npz``): :mod:`experiments.checkpoint`."""
 CONVERGENCE_TOL = 0.02
 """Relative band of the convergence rule (engagement time, gamma and p1)."""
@@ -358,6 +358,12 @@ def _value(r: dict | None, key: str):
     return None if v is None or (isinstance(v, float) and not math.isfinite(v)) else v
 
 
+def all_fell_back(state: CampaignState) -> bool:
+    """Whether every optimised engagement fell back (nothing was learned: exit status 3)."""
+    rows = [r for r in state.rows if r["iteration"] >= 1]
+    return bool(rows) and all(int(r.get("fallback", 0)) for r in rows)
+
+
 def summary(state: CampaignState) -> dict:
     """The scalar content of ``summary.json``: the contract's keys first; sweep.csv's columns.
 
@@ -419,7 +425,7 @@ def summary(state: CampaignState) -> dict:
         "synchronised_from_3": all(math.isfinite(r["engagement_time_s"]) for r in rows
                                    if r["iteration"] >= 3),
         "fallbacks": sum(int(r.get("fallback", 0)) for r in rows),
-        "all_fell_back": bool(rows) and all(int(r.get("fallback", 0)) for r in rows),
+        "all_fell_back": all_fell_back(state),
         "clutch_ilc_version": package_version(), "git_commit": git_commit(),
     }
     return {k: tidy(x) if isinstance(x, float) else x for k, x in out.items()}
@@ -660,8 +666,8 @@ def cli_campaign(args) -> int:
             bar.close()
     if not args.quiet:
         print(format_summary(state, out))
-    rows = [r for r in state.rows if r["iteration"] >= 1]
-    if rows and all(int(r.get("fallback", 0)) for r in rows):
+    if all_fell_back(state):
+        rows = [r for r in state.rows if r["iteration"] >= 1]
         status = sorted({str(r.get("lp_status")) for r in rows})
         print(f"clutch-ilc: campaign: every optimised engagement ({len(rows)} of "
               f"{len(rows)}) fell back to an earlier plan or the feed-forward (LP status "

@@ -287,7 +287,7 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_ALL_FELL_BACK = 0, 1, 2, 3
+EXIT_FAILED, EXIT_USAGE = 1, 2
 """Exit statuses of ``clutch-ilc``: 0 done; 1 some sweep conditions failed (in ``sweep.csv``)
 or the system refused a file operation during a run (one line, e.g. a full disk); 2 a user
 mistake, before anything runs (one line naming the value: ``ValueError``); 3 a campaign in
@@ -344,9 +344,11 @@ def main(argv: list[str] | None = None) -> int:
         print(f"clutch-ilc: error: {where}{exc.strerror or _one_line(exc)}", file=sys.stderr)
         return EXIT_FAILED
     except KeyboardInterrupt:
+        from experiments.checkpoint import JSON_NAME
+
         folder = getattr(args, "resume", None) or getattr(args, "out", None)
         hint = (f" (continue with --resume {folder})" if args.command == "campaign"
-                and folder is not None and (Path(folder) / "checkpoint.json").exists() else "")
+                and folder is not None and (Path(folder) / JSON_NAME).exists() else "")
         print(f"clutch-ilc: interrupted{hint}", file=sys.stderr)
         return 130
     parser.error(f"unknown command {args.command!r}")

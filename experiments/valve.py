@@ -34,7 +34,6 @@ import json
 import logging
 import math
 import os
-import tempfile
 from functools import lru_cache
 from pathlib import Path
 from typing import Any
@@ -42,6 +41,7 @@ from typing import Any
 import numpy as np
 
 from experiments.config import bench_from_args
+from experiments.results import _atomic_write
 from identification.hysteresis import (
     TABLES_SCHEMA,
     ValveCharacterisation,
@@ -167,16 +167,14 @@ def load_cached(folder: Path, key: str) -> ValveCharacterisation | None:
 
 def save_cached(folder: Path, key: str, char: ValveCharacterisation) -> Path:
     """Write ``char``'s tables to ``folder`` under ``key`` (atomically); the path."""
-    folder.mkdir(parents=True, exist_ok=True)
     path = _cache_path(folder, key)
-    fd, tmp = tempfile.mkstemp(dir=folder, prefix=".valve-", suffix=".npz")
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            np.savez_compressed(fh, key=np.array(key), **characterisation_to_arrays(char))
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    arrays = characterisation_to_arrays(char)
+
+    def write(tmp: Path) -> None:
+        with open(tmp, "wb") as fh:  # a file object: savez would append .npz to a name
+            np.savez_compressed(fh, key=np.array(key), **arrays)
+
+    _atomic_write(path, write)  # the mode of every result file, not mkstemp's 0600
     return path
 
 

@@ -155,3 +155,18 @@ def test_cache_files_are_never_unpickled_and_bad_ones_are_replaced(tmp_path, mon
     _same_tables(char, nominal)
     _same_tables(valve.load_cached(tmp_path, key), nominal)
     assert not marker.exists()
+
+
+def test_cache_file_has_the_mode_of_every_result_file(tmp_path, nominal):
+    """Written atomically (no temporary file left) with 0o666 less the umask, not mkstemp's
+    0600, so that a shared cache folder is readable by the group as the umask says."""
+    import stat
+
+    old = os.umask(0o022)
+    try:
+        path = valve.save_cached(tmp_path, "1" * 64, nominal)
+    finally:
+        os.umask(old)
+    assert stat.S_IMODE(path.stat().st_mode) == 0o644
+    assert [p.name for p in tmp_path.iterdir()] == [path.name]
+    _same_tables(valve.load_cached(tmp_path, "1" * 64), nominal)
