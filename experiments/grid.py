@@ -244,20 +244,24 @@ def failed_baseline(c: Condition, method: str, limit: float, error: str) -> dict
             "iterations_to_converge": None}
 
 
-def tuned_cache(out: Path, budget: int, jerk_limit: float) -> dict[str, dict] | None:
-    """The tuned profiles in ``out/feedforward_tuned.json`` if tuned with these settings."""
+def tuned_cache(out: Path, budget: int, jerk_limit: float, base: str = "default"
+                ) -> dict[str, dict] | None:
+    """The tuned profiles in ``out/feedforward_tuned.json`` if tuned with these settings
+    (a file without ``bench_preset`` was tuned on the default bench)."""
     d = read_json(out / TUNED_JSON)
     if d and d.get("budget") == budget and d.get("jerk_limit") == jerk_limit \
-            and "current" in d and "pressure" in d:
+            and d.get("bench_preset", "default") == base and "current" in d and "pressure" in d:
         return {"current": d["current"], "pressure": d["pressure"]}
     return None
 
 
-def save_tuned(out: Path, budget: int, jerk_limit: float, tuned: dict[str, dict]) -> None:
+def save_tuned(out: Path, budget: int, jerk_limit: float, tuned: dict[str, dict],
+               base: str = "default") -> None:
     """Keep the tuned profiles (``{"current": ..., "pressure": ...}``) for later sweeps."""
     from experiments.results import save_json
 
-    save_json(out / TUNED_JSON, {"budget": budget, "jerk_limit": jerk_limit, **tuned})
+    save_json(out / TUNED_JSON, {"budget": budget, "jerk_limit": jerk_limit,
+                                 "bench_preset": base, **tuned})
 
 
 # --------------------------------------------------------------------------------------
@@ -335,15 +339,18 @@ def run_condition(condition: Condition, iterations: int, out_root: str | Path,
 # --------------------------------------------------------------------------------------
 # baselines of one condition (runs in a worker)
 # --------------------------------------------------------------------------------------
-def tune_task(kind: str, budget: int, jerk_limit: float) -> dict[str, Any]:
-    """Tune one fixed feed-forward profile at the nominal point; its dict.
+def tune_task(kind: str, budget: int, jerk_limit: float, base: str = "default"
+              ) -> dict[str, Any]:
+    """Tune one fixed feed-forward profile at the nominal point of bench preset ``base``;
+    its dict.
 
     ``kind`` is ``"current"`` (baseline (a)) or ``"pressure"`` ((b)); ``budget`` in
     engagements, ``jerk_limit`` in rad/s^3. Top-level: one of a sweep's worker tasks.
     """
     from experiments.baselines import tune_feedforward
 
-    return tune_feedforward(kind, budget=budget, jerk_limit=jerk_limit).to_dict()
+    return tune_feedforward(kind, budget=budget, jerk_limit=jerk_limit,
+                            base=bench_preset(base)).to_dict()
 
 
 def run_condition_baselines(condition: Condition, out_root: str | Path,

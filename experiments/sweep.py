@@ -39,7 +39,8 @@ removed when it ran without baselines (:func:`experiments.tables.settle_tables`)
 Baselines (:mod:`experiments.baselines`, on by default, ``--no-baselines``): for every
 grid condition (not the random plants), (a) the fixed feed-forward, (b) feed-forward +
 PID, (c) classical ILC and (d) the yardstick. The fixed feed-forward profiles are tuned
-once per sweep (two tasks that run first) and kept in ``feedforward_tuned.json``.
+once per sweep (two tasks that run first) at 40 C / 8.4 kg m2 of the grid's bench preset
+and kept in ``feedforward_tuned.json`` (with the preset's name).
 """
 
 from __future__ import annotations
@@ -85,7 +86,7 @@ from experiments.tables import (
     sweep_columns,
     write_tables,
 )
-from plant import BenchConfig
+from plant import bench_preset
 
 __all__ = [
     "BASELINES_CSV", "BASELINE_COLUMNS", "CONDITION_JSON", "LEAD_COLUMNS",
@@ -350,7 +351,12 @@ def run_sweep(conditions: Sequence[Condition], *, iterations: int, out: str | Pa
     budget = int(yardstick_budget or bl.DEFAULT_BUDGET)
     n_ilc = int(bl.DEFAULT_ILC_ITERATIONS if ilc_iterations is None else ilc_iterations)
     grid = [c for c in conditions if c.group == "grid"] if baselines else []
-    limit = bl.campaign_jerk_limit(BenchConfig(), loop) if grid else math.nan
+    bases = sorted({c.base for c in grid})
+    if len(bases) > 1:
+        raise ValueError(f"the baselines are tuned on one bench preset; the grid conditions "
+                         f"have {', '.join(bases)}")
+    base = bases[0] if bases else "default"
+    limit = bl.campaign_jerk_limit(bench_preset(base), loop) if grid else math.nan
     ex = make_executor(workers, scheduler)  # first: an unreachable scheduler writes nothing
     try:
         out.mkdir(parents=True, exist_ok=True)
@@ -369,7 +375,7 @@ def run_sweep(conditions: Sequence[Condition], *, iterations: int, out: str | Pa
     t0 = time.perf_counter()
     rows: dict[str, dict] = {}
     brows: dict[str, list[dict]] = {}
-    tuned = tuned_cache(out, budget, limit) if grid else None
+    tuned = tuned_cache(out, budget, limit, base) if grid else None
     tuned_parts: dict[str, dict] = {}
     bar = _bar(len(conditions) + len(grid), progress)
     pending: dict[Any, tuple[str, Any]] = {}
@@ -396,7 +402,7 @@ def run_sweep(conditions: Sequence[Condition], *, iterations: int, out: str | Pa
             if len(tuned_parts) == 2:
                 tuned = dict(tuned_parts)
                 if all("error" not in v for v in tuned.values()):
-                    save_tuned(out, budget, limit, tuned)
+                    save_tuned(out, budget, limit, tuned, base)
                     submit_baselines()
                 else:
                     err = "; ".join(v["error"] for v in tuned.values() if "error" in v)
@@ -420,7 +426,7 @@ def run_sweep(conditions: Sequence[Condition], *, iterations: int, out: str | Pa
     try:
         if grid and tuned is None:  # first, so the baselines can follow early
             for kind in ("pressure", "current"):
-                submit("tune", kind, tune_task, kind, budget, limit, priority=10)
+                submit("tune", kind, tune_task, kind, budget, limit, base, priority=10)
         for c in conditions:
             submit("campaign", c, _safe, runner, c, (iterations, str(out), loop),
                    {"plots": plots and c.group == "grid"}, str(out))

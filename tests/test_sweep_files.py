@@ -103,3 +103,42 @@ def test_result_files_follow_the_umask(tmp_path, umask, mask):
     modes = {p.relative_to(tmp_path).as_posix(): oct(stat.S_IMODE(p.stat().st_mode))
              for p in files}
     assert modes == dict.fromkeys(modes, oct(0o666 & ~mask))
+
+
+def test_baselines_are_tuned_on_the_sweeps_bench_preset(tmp_path, monkeypatch):
+    """With --bench-preset transmission the fixed feed-forward of baselines (a) and (b) is
+    tuned on the transmission bench (it was tuned on the default one), the tuned file says
+    on which, and a file tuned on another preset is not reused."""
+    import json
+
+    import experiments.baselines as bl
+    from experiments.grid import TUNED_JSON, tuned_cache
+
+    seen = []
+    search = bl.yardstick
+
+    def recording_yardstick(cfg, **kw):
+        seen.append(cfg)
+        return search(cfg, **kw)
+
+    monkeypatch.setattr(bl, "yardstick", recording_yardstick)
+    monkeypatch.setattr(bl, "_TUNED", {})
+    run_sweep(expand_grid([40], [8.4], base="transmission"), out=tmp_path, runner=fake_runner,
+              **TINY_BASELINES)
+    tuning = [c for c in seen if c.temperature_c == 40.0 and c.inertia_kgm2 == 8.4]
+    assert tuning and all(c.speed_sensor == "tooth_wheel" and c.hub_inertia_kgm2 > 0
+                          for c in tuning)
+    d = json.loads((tmp_path / TUNED_JSON).read_text())
+    assert d["bench_preset"] == "transmission"
+    assert tuned_cache(tmp_path, d["budget"], d["jerk_limit"], "transmission") is not None
+    assert tuned_cache(tmp_path, d["budget"], d["jerk_limit"], "default") is None
+    del d["bench_preset"]  # a file of an earlier version: tuned on the default bench
+    (tmp_path / TUNED_JSON).write_text(json.dumps(d))
+    assert tuned_cache(tmp_path, d["budget"], d["jerk_limit"], "default") is not None
+
+
+def test_baselines_refuse_grid_conditions_of_two_presets(tmp_path):
+    conds = expand_grid([40], [8.4]) + [
+        c for c in expand_grid([70], [8.4], base="transmission")]
+    with pytest.raises(ValueError, match="one bench preset"):
+        run_sweep(conds, out=tmp_path, runner=fake_runner, **TINY_BASELINES)
