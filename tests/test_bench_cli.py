@@ -17,22 +17,11 @@ def test_bench_writes_all_keys(tmp_path, capsys):
     assert data["objective_rel_diff"] < 1e-6
     assert data["sim_realtime_factor"] > 1.0 and data["oe_update_ms"] > 0
     assert "written" in capsys.readouterr().out
-
-
-
-def test_campaign_benchmark_keys():
-    """The campaign-level keys (issue 17): parts of an engagement, characterisation, pool.
-
-    ``clutch-ilc bench`` adds these keys to bench.json (benchmarks.run); called directly
-    here so the suite runs the quick bench once."""
-    from benchmarks import run
-    from benchmarks.campaign import run_campaign_benchmark
-
-    assert "run_campaign_benchmark" in open(run.__file__).read()
-    data = run_campaign_benchmark(quick=True)
+    # the campaign-level keys (issue 17): parts of an engagement, characterisation, pool
     for part in ("simulate", "plan", "estimate", "bookkeeping"):
         assert data[f"campaign_{part}_ms"] >= 0.0, part
     assert data["campaign_simulate_ms"] > 0 and data["campaign_plan_ms"] > 0
+    assert data["campaign_plan_max_ms"] >= data["campaign_plan_ms"]
     assert 0 < data["campaign_characterisation_s"] < 60
     assert data["characterisation_quick_s"] > 0 and data["campaign_lps_per_plan"] >= 1
     assert data["sweep_conditions_per_min"] > 0 and data["sweep_workers"] >= 1

@@ -356,8 +356,8 @@ def test_campaign_runs_on_any_bench_without_truth(tmp_path):
     for a, b in zip(state.rows, real.rows, strict=True):
         assert math.isnan(b["engagement_time_s"]) and math.isnan(b["max_abs_jerk"])
         assert math.isnan(b["t_contact_true_s"])
-        assert (a["gamma"], a["p1_bar"], a["k1"]) == (b["gamma"], b["p1_bar"], b["k1"]) or (
-            math.isnan(a["k1"]) and math.isnan(b["k1"]))
+        assert (a["gamma"], a["p1_bar"]) == (b["gamma"], b["p1_bar"])
+        assert a["k1"] == b["k1"] or (math.isnan(a["k1"]) and math.isnan(b["k1"]))
     assert real.jerk_limit == pytest.approx(600.0, rel=0.01)  # from the measured input speed
     assert (tmp_path / "iterations.csv").exists() and (tmp_path / "summary.json").exists()
     assert real.bench_state is None  # nothing to save: such a bench resumes approximately

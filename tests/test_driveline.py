@@ -197,9 +197,12 @@ def test_break_away_when_the_pressure_drops_below_what_the_shaft_needs():
     """Lock up, then drop the current: the clutch slips again when the capacity falls under
     the torque it carries (here the load torque)."""
     cfg = compliant(load_torque_nm=200.0, **QUIET)
-    cmd = np.concatenate([ramp_command(hold_s=0.3), np.full(60, 0.16)])
+    ramp = ramp_command(hold_s=0.3)
+    cmd = np.concatenate([ramp, np.full(60, 0.16)])
     tr = make_bench(cfg).engage(cmd, 0.01, kind="current").truth
     assert np.isfinite(tr.lockup_time_s)
+    held = (tr.t > tr.lockup_time_s + 0.01) & (tr.t < ramp.size * 0.01)
+    assert held.sum() > 50 and np.all(tr.slip[held] == 0.0)  # locked before the drop
     late = tr.t > 1.9
     assert np.all(tr.slip[late] > 0.0)
 

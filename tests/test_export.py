@@ -22,6 +22,7 @@ from scipy import signal
 
 from experiments.campaign import (
     COLUMNS,
+    converged_iteration,
     format_summary,
     load_checkpoint,
     run_campaign,
@@ -278,6 +279,11 @@ def test_a_bench_without_truth_gets_figures_and_summary_from_the_sensors(tmp_pat
     assert s["final_engagement_time_s"] == pytest.approx(last["engagement_time_measured_s"])
     assert s["final_max_abs_jerk"] == pytest.approx(last["max_abs_jerk_measured"])
     assert s["converged_iteration"] == s["converged_iteration_measured"]
+    by_sensors = [{**r, "engagement_time_s": r["engagement_time_measured_s"],
+                   "max_abs_jerk": r["max_abs_jerk_measured"]}
+                  for r in state.rows if r["iteration"] >= 1]
+    assert s["converged_iteration"] == converged_iteration(by_sensors)
+    assert math.isnan(last["engagement_time_s"])  # no truth: no true figures invented
     # the shipped controller's piston model is driven by the pressure: 1/gamma in bar
     assert state.controller.config.lp.piston_input == "pressure"
     assert s["inverse_gamma_unit"] == "bar" and s["configuration"]["bench"] is None

@@ -10,6 +10,7 @@ after the clean campaign converged); after a plant step the campaign converges a
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 
 from experiments.campaign import converged_iteration
@@ -23,6 +24,7 @@ from experiments.examples.fault_table import (
     run_case,
 )
 from experiments.faults import PlantStep
+from ilc import presets
 
 N = 12
 
@@ -40,7 +42,7 @@ def clean():
 def test_back_after_one_faulty_engagement(clean, name, where):
     rows0, c0 = clean
     k = c0 + 1 if where == "mid" else 0
-    rows, reports, _ = run_case(N, {k: FAULTS[name]})
+    rows, reports, seen = run_case(N, {k: FAULTS[name]})
     if k:
         t_ref, limit = float(rows[k - 1]["engagement_time_s"]), k + RECOVERY
     else:
@@ -49,6 +51,9 @@ def test_back_after_one_faulty_engagement(clean, name, where):
     assert back is not None and back <= limit, (name, where, back, limit)
     # every command of the campaign stayed in range and nothing raised
     assert all(r["lp_status"] in ("optimal", "feedforward") or r["fallback"] for r in rows)
+    lp = presets.default("pressure").lp
+    assert len(seen) == N + 1
+    assert all(np.all((e.command >= lp.u_lb) & (e.command <= lp.u_ub)) for e in seen)
 
 
 @pytest.mark.parametrize("name", [

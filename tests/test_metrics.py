@@ -56,8 +56,9 @@ def test_columns_appended_after_the_contract():
 
 
 def test_measured_agree_with_true_within_the_stated_error(engagements):
-    """Rigid driveline: engagement time within 10 ms; jerk within 8 % with encoders and in
-    0.4-1.5 times the true one with 60-tooth wheels (MEASURED_ERROR)."""
+    """Rigid driveline: engagement time within 10 ms; jerk within 10 % with encoders and in
+    0.35-1.5 times the true one with 60-tooth wheels (MEASURED_ERROR, the spread over 572
+    engagements). These six, independently of that table: within 10 ms and 10 %."""
     for name, (cfg, e) in engagements.items():
         r = measured_vs_true(e)
         assert math.isfinite(r["engagement_time_s"]), name  # these synchronise
@@ -66,6 +67,8 @@ def test_measured_agree_with_true_within_the_stated_error(engagements):
         assert abs(r["engagement_time_error_s"]) <= bound["engagement_time_s"], (name, r)
         lo, hi = bound["max_abs_jerk_ratio"]
         assert lo <= r["max_abs_jerk_ratio"] <= hi, (name, r)
+        assert abs(r["engagement_time_error_s"]) <= 0.010, (name, r)
+        assert 0.9 <= r["max_abs_jerk_ratio"] <= 1.1, (name, r)
 
 
 def test_without_truth_true_columns_nan_and_measured_filled(engagements):

@@ -157,11 +157,15 @@ def _start(value, clean) -> float:
 @pytest.mark.parametrize(("spec", "kind", "action"), CASES,
                          ids=[f"{c[0]['kind']}-{c[0]['channel']}-{i}" for i, c in
                               enumerate(CASES)])
-def test_each_fault_is_found_and_handled(twin, spec, kind, action):
+def test_each_fault_is_found_and_handled(twin, spec, kind, action, request):
     sensor, previous, clean, faulty = twin
     if kind == "rate" and sensor == "tooth_wheel":
-        pytest.skip("a held tooth-wheel reading is judged over the time since it last changed: "
-                    "a 30 rad/s glitch of 5 samples is within 20000 rad/s^2 there")
+        # measured: the single 5-sample glitch is refused (not repaired), the five glitches
+        # and the lasting 30 rad/s offset are not found at all; strict, so that a better
+        # rate test shows up here
+        request.applymarker(pytest.mark.xfail(strict=True, reason=(
+            "a held tooth-wheel reading is judged over the time since it last changed: "
+            "a 30 rad/s glitch or offset mostly stays within 20000 rad/s^2 there")))
     fault = Fault(**{**spec, "start_s": _start(spec["start_s"], clean)})
     e = faulty(fault)
     np.testing.assert_array_equal(e.truth.pressure_bar, clean.truth.pressure_bar)
@@ -172,7 +176,10 @@ def test_each_fault_is_found_and_handled(twin, spec, kind, action):
     assert report.verdict == ("refused" if action == "refused" else "repaired"), report.summary()
     # the findings are where the fault is, and only in its channel
     k0 = int(round(fault.start_s / 0.001))
+    k_end = (e.measurement.t.size if fault.duration_s is None
+             else int(round((fault.start_s + fault.duration_s) / 0.001)))
     assert any(f.stop > k0 - 2 for f in mine), report.summary()
+    assert all(f.start <= k_end + 2 for f in mine), report.summary()
     assert {f.channel for f in report.findings} == {fault.channel}, report.summary()
     if action == "refused":
         assert report.measurement is e.measurement

@@ -820,6 +820,8 @@ def test_documented_safe_behaviour(what, done, table, tmp_path, capsys, monkeypa
         monkeypatch.chdir(out)
         assert main(["engage", "--out", "."]) == 0
         assert (out / "summary.json").exists()
+    else:
+        pytest.fail(f"no check written for the documented safe behaviour {what!r}")
 
 
 if __name__ == "__main__":  # the rows of docs/reliability.md, with today's messages

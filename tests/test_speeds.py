@@ -67,4 +67,11 @@ def test_tooth_wheels_of_the_simulator_are_re_timed():
     err_raw = np.median(np.abs(m.speed_out_rad_s[moving] - true_hub[moving]))
     err_new = np.median(np.abs(c.speed_out_rad_s[moving] - true_hub[moving]))
     assert err_new < err_raw  # closer to the truth than the held readings
+    # and while the clutch slips, where the speed changes and the lag of held readings
+    # matters (0.70 rad/s held, 0.10 re-timed)
+    t = e.truth.t
+    slipping = (t > e.truth.contact_time_s) & (t < e.truth.lockup_time_s)
+    err_raw_s = np.median(np.abs(m.speed_out_rad_s[slipping] - true_hub[slipping]))
+    err_new_s = np.median(np.abs(c.speed_out_rad_s[slipping] - true_hub[slipping]))
+    assert slipping.sum() > 100 and err_new_s < 0.5 * err_raw_s
     np.testing.assert_array_equal(c.pressure_bar, m.pressure_bar)
