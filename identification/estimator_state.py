@@ -36,13 +36,10 @@ class EstimatorSnapshot:
     report are immutable and shared; the information matrix is a read-only copy.
     """
 
-    structure: tuple[int, int, int, str, float]
+    structure: tuple
     model: OutputErrorModel | None
     information: np.ndarray | None
     noise_variance: float
-    u_offset: float
-    y_offset: float
-    offset_given: bool
     last_report: UpdateReport | None
     history_length: int
 
@@ -209,9 +206,6 @@ def snapshot(est: Any) -> EstimatorSnapshot:
         model=est._model,
         information=None if est._info is None else _readonly_copy(est._info),
         noise_variance=est._noise_var,
-        u_offset=est._u0,
-        y_offset=est._y0,
-        offset_given=est._offset_given,
         last_report=est.last_report,
         history_length=len(est.history),
     )
@@ -221,7 +215,7 @@ def restore(est: Any, snap: EstimatorSnapshot) -> None:
     """Revert ``est`` to the learned state of a :func:`snapshot` (e.g. the last good models).
 
     Afterwards the estimator continues exactly as it would have from the moment of the
-    snapshot: same model, information matrix, noise variance, offsets and
+    snapshot: same model, information matrix, noise variance and
     :attr:`~BatchRecursiveOE.last_report`. The reports appended to
     :attr:`~BatchRecursiveOE.history` since the snapshot are dropped (the list is truncated
     in place). The settings are left as they are.
@@ -237,26 +231,26 @@ def restore(est: Any, snap: EstimatorSnapshot) -> None:
     ------
     ValueError
         If ``snap`` is not an :class:`EstimatorSnapshot` or comes from an estimator of
-        another structure (``nb, nf, nk``, offset mode, sample time).
+        another structure (``nb, nf, nk``, offset mode, sample time, fixed offsets).
     """
     if not isinstance(snap, EstimatorSnapshot):
         raise ValueError(f"expected an EstimatorSnapshot, got {type(snap).__name__}")
     if snap.structure != _structure_key(est):
         raise ValueError(f"the snapshot is of an estimator with (nb, nf, nk, offset, "
-                         f"sample_time_s) = {snap.structure}, this one has "
-                         f"{_structure_key(est)}")
+                         f"sample_time_s, u_offset, y_offset, offset_given) = "
+                         f"{snap.structure}, this one has {_structure_key(est)}")
     est._model = snap.model
     est._info = None if snap.information is None else snap.information.copy()
     est._noise_var = snap.noise_variance
-    est._u0, est._y0 = snap.u_offset, snap.y_offset
-    est._offset_given = snap.offset_given
     est.last_report = snap.last_report
     del est.history[snap.history_length:]
 
 
-def _structure_key(est: Any) -> tuple[int, int, int, str, float]:
-    """What a snapshot must share with the estimator it is restored into."""
-    return (est.nb, est.nf, est.nk, est.offset, est.sample_time_s)
+def _structure_key(est: Any) -> tuple:
+    """What a snapshot must share with the estimator it is restored into (the fixed offsets
+    are settings of the constructor: a snapshot does not carry them into another one)."""
+    return (est.nb, est.nf, est.nk, est.offset, est.sample_time_s, est._u0, est._y0,
+            est._offset_given)
 
 
 def _check_model_structure(est: Any, model: OutputErrorModel, key: str) -> None:

@@ -158,7 +158,8 @@ def _state_after(data, **kw) -> dict:
 def test_restore_refuses_a_snapshot_of_another_structure():
     snap = BatchRecursiveOE(3, 3, 1).snapshot()
     for other in (BatchRecursiveOE(2, 3, 1), BatchRecursiveOE(3, 3, 1, offset="input"),
-                  BatchRecursiveOE(3, 3, 1, sample_time_s=0.01)):
+                  BatchRecursiveOE(3, 3, 1, sample_time_s=0.01),
+                  BatchRecursiveOE(3, 3, 1, u_offset=0.13)):  # another fixed offset
         with pytest.raises(ValueError, match="snapshot"):
             other.restore(snap)
     with pytest.raises(ValueError, match="EstimatorSnapshot"):
