@@ -139,9 +139,7 @@ class SimulatedBench:
         """
         cmd, n = self._check_command(command, command_sample_time, kind)
         ts = self.sample_time
-        idx = np.minimum((np.arange(n) * ts / command_sample_time + 1e-9).astype(int),
-                         cmd.size - 1)
-        target = cmd[idx]
+        target = self._on_grid(cmd, n, command_sample_time)
         state = K.initial_state(self._params)
         out = np.empty((n, K.N_OUT))
         rng = self._rng
@@ -208,9 +206,7 @@ class SimulatedBench:
         """
         cmd, n = self._check_command(command, command_sample_time, "current")
         ts = self.sample_time
-        idx = np.minimum((np.arange(n) * ts / command_sample_time + 1e-9).astype(int),
-                         cmd.size - 1)
-        target = cmd[idx]
+        target = self._on_grid(cmd, n, command_sample_time)
         if self._hydraulics is None:
             self._hydraulics = K.hydraulics_parameters(self._params)
         state = K.initial_state(self._params)
@@ -222,9 +218,8 @@ class SimulatedBench:
         K.run_hydraulics(state, self._hydraulics, self._mux, self._muy, target,
                          cfg.substeps_per_sample, current_true, sensor)
         p_meas = self._pressure_sensor(sensor, p_noise)
-        rng.uniform(0.0, 1.0, 2)  # the random phases of the two speed sensors in engage()
-        current = current_true + rng.standard_normal(n) * cfg.current_noise_a
-        temp = cfg.temperature_c + rng.standard_normal(n) * cfg.temperature_noise_c
+        self._sensor_phases()  # not used, drawn: the noise stream stays that of engage()
+        current, temp = self._current_and_temperature(current_true)
         nan = np.full(n, np.nan)
         meas = Measurement(t=np.arange(n) * ts, current_a=current, pressure_bar=p_meas,
                            speed_in_rad_s=nan, speed_out_rad_s=nan.copy(), temperature_c=temp)
@@ -286,8 +281,27 @@ class SimulatedBench:
             p = np.round(p / res) * res
         return np.clip(p, *PRESSURE_SENSOR_RANGE_BAR)
 
+    def _on_grid(self, cmd: np.ndarray, n: int, command_sample_time: float) -> np.ndarray:
+        """The command held (zero-order) on the bench's ``n`` samples."""
+        idx = np.minimum((np.arange(n) * self.sample_time / command_sample_time
+                          + 1e-9).astype(int), cmd.size - 1)
+        return cmd[idx]
+
+    def _sensor_phases(self) -> np.ndarray:
+        """Random zero phases of the input and the output speed sensor, as fractions of one
+        encoder count or one wheel turn; drawn in this order by every engagement."""
+        return self._rng.uniform(0.0, 1.0, 2)
+
+    def _current_and_temperature(self, current_true_a: np.ndarray
+                                 ) -> tuple[np.ndarray, np.ndarray]:
+        """Measured current (A) and oil temperature (C): the true ones plus sensor noise."""
+        cfg, rng, n = self.config, self._rng, current_true_a.size
+        current = current_true_a + rng.standard_normal(n) * cfg.current_noise_a
+        temp = cfg.temperature_c + rng.standard_normal(n) * cfg.temperature_noise_c
+        return current, temp
+
     def _encoder_speed(self, theta: np.ndarray, theta_before: np.ndarray,
-                       line_errors: np.ndarray) -> np.ndarray:
+                       line_errors: np.ndarray, phase: float) -> np.ndarray:
         """Speed of an incremental encoder by the M/T method.
 
         At each sample the edges of the last ``speed_window_s`` are counted (M) and the
@@ -295,18 +309,18 @@ class SimulatedBench:
         speed = (M - 1) counts / T. The lines sit at their nominal angles plus a fixed
         random error (``line_errors``, in counts; the same for every engagement of this
         bench), edge times are quantised to the timer period, and with fewer than two edges
-        in the window the shaft reads as standing. The counter's zero is at a random phase.
+        in the window the shaft reads as standing. The counter's zero is at ``phase``
+        counts (0..1, random).
         """
         cfg = self.config
         dtheta = 2.0 * np.pi / cfg.encoder_counts_per_rev
         w = max(int(round(cfg.speed_window_s / self.sample_time)), 1)
-        phase = self._rng.uniform(0.0, dtheta)
-        th = np.maximum.accumulate(np.concatenate([theta_before, theta])) + phase
+        th = np.maximum.accumulate(np.concatenate([theta_before, theta])) + phase * dtheta
         return K.encoder_mt(th, theta_before.size, self.sample_time, dtheta, w, line_errors,
                             1.0 / cfg.encoder_timer_hz)
 
     def _tooth_wheel_speed(self, theta: np.ndarray, theta_before: np.ndarray,
-                           edge_errors: np.ndarray) -> np.ndarray:
+                           edge_errors: np.ndarray, phase: float) -> np.ndarray:
         """Speed of a tooth wheel by period timing.
 
         Speed = tooth pitch / time between the last two edges, captured on the timer of
@@ -314,12 +328,12 @@ class SimulatedBench:
         passed, and again once no edge has come for one pitch at
         ``tooth_wheel_min_speed_rad_s``. The edges sit at their nominal angles plus a fixed
         random error per tooth (``edge_errors``, in pitches; the same for every engagement
-        of this bench); the wheel's angle at t = 0 is random.
+        of this bench); the wheel's angle at t = 0 is ``phase`` turns (0..1, random).
         """
         cfg = self.config
         pitch = 2.0 * np.pi / cfg.tooth_wheel_teeth
-        phase = self._rng.uniform(0.0, 2.0 * np.pi)
-        th = np.maximum.accumulate(np.concatenate([theta_before, theta])) + phase
+        th = (np.maximum.accumulate(np.concatenate([theta_before, theta]))
+              + phase * (2.0 * np.pi))
         return K.tooth_wheel_period(th, theta_before.size, self.sample_time, pitch, edge_errors,
                                     1.0 / cfg.tooth_wheel_timer_hz,
                                     pitch / cfg.tooth_wheel_min_speed_rad_s)
@@ -329,19 +343,23 @@ class SimulatedBench:
         cfg = self.config
         ts = self.sample_time
         w_in = cfg.input_speed_rad_s
+        phase_in, phase_out = self._sensor_phases()
         if cfg.speed_sensor == "encoder":
             w = max(int(round(cfg.speed_window_s / ts)), 1)
             t_before = -np.arange(w + 1, 0, -1) * ts
-            speed_in = self._encoder_speed(out[:, K.O_THIN], w_in * t_before, self._lines_in)
-            speed_out = self._encoder_speed(out[:, K.O_THOUT], np.zeros(w + 1), self._lines_out)
+            speed_in = self._encoder_speed(out[:, K.O_THIN], w_in * t_before, self._lines_in,
+                                           phase_in)
+            speed_out = self._encoder_speed(out[:, K.O_THOUT], np.zeros(w + 1),
+                                            self._lines_out, phase_out)
             return speed_in, speed_out
         # enough history for two drum edges and the timeout
         pitch = 2.0 * np.pi / cfg.tooth_wheel_teeth
         span = max(pitch / cfg.tooth_wheel_min_speed_rad_s, 3.0 * pitch / w_in)
         t_before = -np.arange(int(math.ceil(span / ts)) + 2, 0, -1) * ts
-        speed_in = self._tooth_wheel_speed(out[:, K.O_THIN], w_in * t_before, self._teeth_in)
+        speed_in = self._tooth_wheel_speed(out[:, K.O_THIN], w_in * t_before, self._teeth_in,
+                                           phase_in)
         speed_out = self._tooth_wheel_speed(out[:, K.O_THOUT], np.zeros(t_before.size),
-                                            self._teeth_out)
+                                            self._teeth_out, phase_out)
         return speed_in, speed_out
 
     def _engagement(self, cmd, ts_cmd, kind, state, out, p_meas) -> Engagement:
@@ -351,9 +369,7 @@ class SimulatedBench:
         t = np.arange(n) * ts
         w_in = cfg.input_speed_rad_s
         speed_in, speed_out = self._speeds(out)
-        rng = self._rng
-        current = out[:, K.O_I] + rng.standard_normal(n) * cfg.current_noise_a
-        temp = cfg.temperature_c + rng.standard_normal(n) * cfg.temperature_noise_c
+        current, temp = self._current_and_temperature(out[:, K.O_I])
         meas = Measurement(t=t, current_a=current, pressure_bar=p_meas,
                            speed_in_rad_s=speed_in, speed_out_rad_s=speed_out,
                            temperature_c=temp)
