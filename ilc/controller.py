@@ -21,7 +21,13 @@ from identification import block_average, nrmse_fit
 from identification.segments import lockup_index
 from ilc.config import ControllerConfig
 from ilc.contact import crossing_time, detect_contact, slip_at
-from ilc.laws import contact_timing_error, secant_step_bar, update_inverse_gamma, update_p1
+from ilc.laws import (
+    contact_timing_error,
+    p1_trust,
+    secant_step_bar,
+    update_inverse_gamma,
+    update_p1,
+)
 from ilc.lowlevel import LowLevelOptimizer, LowLevelResult, ModelSet
 from ilc.model_bank import ModelBank
 from ilc.plausibility import check_measurement
@@ -422,9 +428,7 @@ class LearningController:
         p1 = update_p1(self.p1_bar, s1, laws, timing=timing,
                        sensitivity_per_bar=self.bank.p1_sensitivity_per_bar(),
                        scaling=self.config.p1_step, dead_band=db)
-        p1_ok = math.isfinite(s1) and (
-            self.config.p1_step is None or not self.config.p1_step.gate_by_timing
-            or (math.isfinite(timing) and abs(timing) < 1.0))
+        p1_ok = math.isfinite(s1) and p1_trust(timing, self.config.p1_step) > 0.0
         if self.config.p1_step is not None and self.config.p1_step.secant and p1_ok:
             bounded = p1_used + secant_step_bar(p1 - p1_used, p1_used, s1, self._p1_secant,
                                                 inv_used, laws.s1_target)

@@ -187,6 +187,15 @@ def update_inverse_gamma(inverse_gamma: float, t_start_pred_s: float, t_start_s:
     return float(np.clip(inverse_gamma + laws.rho * c, lo, hi))
 
 
+def p1_trust(timing: float, scaling: P1StepScaling | None) -> float:
+    """Weight (0..1) of the p1 step given the contact timing's C: ``1 - min(|C|, 1)`` when
+    ``scaling.gate_by_timing`` (0 without a detected contact), else 1. Where it is 0 the p1
+    law has no input."""
+    if scaling is None or not scaling.gate_by_timing:
+        return 1.0
+    return 0.0 if not math.isfinite(timing) else 1.0 - min(abs(timing), 1.0)
+
+
 def update_p1(p1_bar: float, s1: float, laws: LearningLaws, *, timing: float = 0.0,
               sensitivity_per_bar: float | None = None, scaling: P1StepScaling | None = None,
               dead_band: float | None = None) -> float:
@@ -216,10 +225,8 @@ def update_p1(p1_bar: float, s1: float, laws: LearningLaws, *, timing: float = 0
     """
     if not math.isfinite(s1):
         return p1_bar
-    trust = scale = 1.0
+    trust, scale = p1_trust(timing, scaling), 1.0
     if scaling is not None:
-        if scaling.gate_by_timing:
-            trust = 0.0 if not math.isfinite(timing) else 1.0 - min(abs(timing), 1.0)
         ref = scaling.reference_sensitivity_per_bar
         if ref > 0 and sensitivity_per_bar is not None and math.isfinite(sensitivity_per_bar) \
                 and sensitivity_per_bar > 0:
