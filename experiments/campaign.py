@@ -73,10 +73,11 @@ def nominal_input_speed_rad_s(bench: Bench, e: Engagement) -> float:
     A bench may declare it (``input_speed_rad_s``, or ``config.input_speed_rad_s`` as the
     simulated bench does); otherwise the median measured input speed over the first 50 ms.
     """
-    for obj in (bench, getattr(bench, "config", None)):
-        v = getattr(obj, "input_speed_rad_s", None)
-        if isinstance(v, int | float) and math.isfinite(v) and v > 0:
-            return float(v)
+    from experiments.benches import declared
+
+    v = declared(bench, "input_speed_rad_s")
+    if v is not None and v > 0:
+        return v
     m = e.measurement
     head = m.speed_in_rad_s[m.t < m.t[0] + 0.05]
     head = head[np.isfinite(head)]

@@ -68,8 +68,10 @@ def sweep_columns(rows: Sequence[dict]) -> list[str]:
 
 
 def write_tables(out: Path, conditions: Sequence[Condition], rows: dict[str, dict],
-                 baseline_rows: dict[str, list[dict]]) -> None:
-    """Write ``out/sweep.csv`` (and ``baselines.csv`` when there are baseline rows).
+                 baseline_rows: dict[str, list[dict]], *, always_baselines: bool = False
+                 ) -> None:
+    """Write ``out/sweep.csv`` (and ``baselines.csv`` when there are baseline rows, or
+    always with ``always_baselines``).
 
     Rows are keyed by condition name and written in the order of ``conditions``;
     conditions without a row yet are left out.
@@ -78,7 +80,7 @@ def write_tables(out: Path, conditions: Sequence[Condition], rows: dict[str, dic
 
     ordered = [rows[c.name] for c in conditions if c.name in rows]
     save_csv(out / SWEEP_CSV, ordered, sweep_columns(ordered))
-    if baseline_rows:
+    if baseline_rows or always_baselines:
         brows = [r for c in conditions for r in baseline_rows.get(c.name, [])]
         save_csv(out / BASELINES_CSV, brows, BASELINE_COLUMNS)
 
@@ -96,15 +98,10 @@ def settle_tables(out: Path, conditions: Sequence[Condition], rows: dict[str, di
     list of Path
         The files removed.
     """
-    from experiments.results import save_csv
-
-    ordered = [rows[c.name] for c in conditions if c.name in rows]
-    save_csv(out / SWEEP_CSV, ordered, sweep_columns(ordered))
     removed = []
-    if baselines:
-        brows = [r for c in conditions for r in baseline_rows.get(c.name, [])]
-        save_csv(out / BASELINES_CSV, brows, BASELINE_COLUMNS)
-    else:
+    write_tables(out, conditions, rows, baseline_rows if baselines else {},
+                 always_baselines=baselines)
+    if not baselines:
         for name in (BASELINES_CSV, REPORT_MD):
             if (out / name).exists():
                 (out / name).unlink()
