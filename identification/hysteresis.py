@@ -652,7 +652,7 @@ def characterise_valve(bench: Bench, *, degree: int = 4, rate_a_per_s: float = 0
             main_up = sw.direction > 0 and sw.from_current_a <= 1e-9
             main_down = sw.direction < 0 and sw.from_current_a >= top - 1e-9
             if main_up:
-                keep = p > max(fit_min_pressure_bar, p[:50].min() + plateau_bar)
+                keep = _main_loop_keep(p, 1, fit_min_pressure_bar, plateau_bar)
                 asc_c.append(c[keep])
                 asc_p.append(p[keep])
                 above = np.flatnonzero(p > dead_zone_threshold_bar)
@@ -662,7 +662,7 @@ def characterise_valve(bench: Bench, *, degree: int = 4, rate_a_per_s: float = 0
             elif sw.direction > 0:
                 inner_asc.append((c, p))
             if main_down:
-                keep = (p < p[:50].max() - plateau_bar) & (p > fit_min_pressure_bar)
+                keep = _main_loop_keep(p, -1, fit_min_pressure_bar, plateau_bar)
                 des_c.append(c[keep])
                 des_p.append(p[keep])
             elif sw.direction < 0:
@@ -672,12 +672,8 @@ def characterise_valve(bench: Bench, *, degree: int = 4, rate_a_per_s: float = 0
     s = fit_main_loop(np.concatenate(asc_c), np.concatenate(asc_p), "ascending", degree)
     t = fit_main_loop(np.concatenate(des_c), np.concatenate(des_p), "descending", degree)
 
-    band_rms = []
-    for fit, cs, ps in ((s, asc_c, asc_p), (t, des_c, des_p)):
-        c_all, p_all = np.concatenate(cs), np.concatenate(ps)
-        band = (p_all > 4.0) & (p_all < 16.0)
-        res = p_all[band] - fit.pressure(c_all[band])
-        band_rms.append(float(np.sqrt(np.mean(res ** 2))) if res.size else math.nan)
+    band_rms = [_band_rms(fit, np.concatenate(cs), np.concatenate(ps))
+                for fit, cs, ps in ((s, asc_c, asc_p), (t, des_c, des_p))]
     min_width = 0.25 * float(np.median(_widths(s, t)))
     f_max = _factor_rows(inner_desc, "maximum", s, t, distance_step_bar, min_width)
     f_min = _factor_rows(inner_asc, "minimum", s, t, distance_step_bar, min_width)
@@ -717,8 +713,34 @@ def _kiss_pressure(c: np.ndarray, p: np.ndarray, dc_a: float = 0.005,
     return float(p[k[j]])
 
 
-def _widths(s: MainLoopFit, t: MainLoopFit, lo_bar: float = 4.0, hi_bar: float = 16.0
-            ) -> np.ndarray:
+BAND_BAR = (4.0, 16.0)
+"""The pressure band of the main loops' widths and of the fits' ``fit_rms_4_16_bar``, bar."""
+
+
+def _main_loop_keep(p: np.ndarray, direction: int, fit_min_bar: float, plateau_bar: float
+                    ) -> np.ndarray:
+    """Samples of a main loop (rising: ``direction`` > 0) that enter its fit: above
+    ``fit_min_bar`` and off the plateau at its start (the first 50 samples) by
+    ``plateau_bar``."""
+    if direction > 0:
+        return p > max(fit_min_bar, p[:50].min() + plateau_bar)
+    return (p < p[:50].max() - plateau_bar) & (p > fit_min_bar)
+
+
+def _band_rms(fit: MainLoopFit, c: np.ndarray, p: np.ndarray,
+              weights: np.ndarray | None = None) -> float:
+    """RMS error (bar) of ``fit`` on the samples inside :data:`BAND_BAR` (NaN: none)."""
+    lo, hi = BAND_BAR
+    band = (p > lo) & (p < hi)
+    res = p[band] - fit.pressure(c[band])
+    if not res.size:
+        return math.nan
+    w = None if weights is None else weights[band]
+    return float(np.sqrt(np.average(res ** 2, weights=w)))
+
+
+def _widths(s: MainLoopFit, t: MainLoopFit, lo_bar: float = BAND_BAR[0],
+            hi_bar: float = BAND_BAR[1]) -> np.ndarray:
     """``t(c) - s(c)`` on a current grid where the main loops lie between lo and hi bar."""
     c = np.linspace(max(s.current_range_a[0], t.current_range_a[0]),
                     min(s.current_range_a[1], t.current_range_a[1]), 400)

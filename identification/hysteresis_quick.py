@@ -20,8 +20,10 @@ from identification.hysteresis import (
     HysteresisExperiment,
     Sweep,
     ValveCharacterisation,
+    _band_rms,
     _factor_rows,
     _kiss_pressure,
+    _main_loop_keep,
     _measure,
     _sweep_data,
     _widths,
@@ -260,8 +262,8 @@ def characterise_valve_quick(bench: Bench, *, degree: int = 4, rate_a_per_s: flo
     up, down = _main_loop(x, "up"), _main_loop(x, "down")
     uc, up_p = up.current_smooth_a, up.pressure_smooth_bar
     dc, dn_p = down.current_smooth_a, down.pressure_smooth_bar
-    keep_u = up_p > max(fit_min_pressure_bar, up_p[:50].min() + plateau_bar)
-    keep_d = (dn_p < dn_p[:50].max() - plateau_bar) & (dn_p > fit_min_pressure_bar)
+    keep_u = _main_loop_keep(up_p, 1, fit_min_pressure_bar, plateau_bar)
+    keep_d = _main_loop_keep(dn_p, -1, fit_min_pressure_bar, plateau_bar)
     if keep_u.sum() < degree + 2 or keep_d.sum() < degree + 2:
         raise ValueError("the quick experiment did not cover both main-loop branches")
     w_u = triangle_weights(uc[keep_u], 1, peaks_a, minima_a, top)
@@ -290,12 +292,8 @@ def characterise_valve_quick(bench: Bench, *, degree: int = 4, rate_a_per_s: flo
     min_width = 0.25 * float(np.median(widths))
     f_max = _factor_rows(inner_desc, "maximum", s, t, distance_step_bar, min_width)
     f_min = _factor_rows(inner_asc, "minimum", s, t, distance_step_bar, min_width)
-    band_rms = []
-    for fit, cs, ps, w in ((s, uc[keep_u], up_p[keep_u], w_u), (t, dc[keep_d], dn_p[keep_d], w_d)):
-        band = (ps > 4.0) & (ps < 16.0)
-        res = ps[band] - fit.pressure(cs[band])
-        band_rms.append(float(np.sqrt(np.average(res ** 2, weights=w[band])))
-                        if res.size else math.nan)
+    band_rms = [_band_rms(s, uc[keep_u], up_p[keep_u], w_u),
+                _band_rms(t, dc[keep_d], dn_p[keep_d], w_d)]
     above = np.flatnonzero(up_p > dead_zone_threshold_bar)
     land, x3 = (run_experiment_3(bench, s, t, max_steps=landing_max_steps) if landing
                 else (None, None))
