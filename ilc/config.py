@@ -21,17 +21,9 @@ import numpy as np
 
 from ilc.laws import LearningLaws, P1StepScaling
 from ilc.lowlevel.spec import LPSpec, SolverOptions
+from ilc.lowlevel.spec import _check as _need
+from ilc.lowlevel.spec import _number as _finite
 from plant.interface import COMMAND_KINDS
-
-
-def _finite(v: object) -> bool:
-    return isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
-
-
-def _need(obj: object, name: str, ok: bool, what: str) -> None:
-    if not ok:
-        raise ValueError(f"{type(obj).__name__}.{name} must be {what}, "
-                         f"got {getattr(obj, name)!r}")
 
 
 def _positive(obj: object, *names: str, strict: bool = True) -> None:

@@ -21,6 +21,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ilc.lowlevel.spec import _number as _finite
+
 
 def saturated(x: float | np.ndarray, dead_band: float = 0.1) -> float | np.ndarray:
     """Dimensionless saturated learning function C (core paper Fig. 3).
@@ -43,10 +45,6 @@ def saturated(x: float | np.ndarray, dead_band: float = 0.1) -> float | np.ndarr
     mag = np.clip((np.abs(xa) - dead_band) / (1.0 - dead_band), 0.0, 1.0)
     out = np.sign(xa) * mag
     return float(out) if np.ndim(x) == 0 else out
-
-
-def _finite(v: object) -> bool:
-    return isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
 
 
 @dataclass(frozen=True)
