@@ -22,6 +22,7 @@ from typing import Any
 
 import numpy as np
 
+from .export import _check_keys, _finite_number
 from .oe_model import OutputErrorModel
 from .report import UpdateReport
 
@@ -128,14 +129,7 @@ def estimator_from_state(
         a non-finite number, a model whose structure differs from ``nb, nf, nk``; the
         message names the key.
     """
-    if not isinstance(d, Mapping):
-        raise ValueError(f"expected a dict, got {type(d).__name__}")
-    missing = [k for k in _STATE_KEYS if k not in d]
-    if missing:
-        raise ValueError(f"estimator state is missing key(s) {missing}")
-    unknown = sorted(str(k) for k in d if k not in _STATE_KEYS)
-    if unknown:
-        raise ValueError(f"estimator state has unknown key(s) {unknown}")
+    _check_keys(d, _STATE_KEYS, "estimator state")
     if isinstance(d["schema"], bool) or d["schema"] != _STATE_SCHEMA:
         raise ValueError(f"key 'schema': expected {_STATE_SCHEMA}, got {d['schema']!r}")
     if d["estimator"] != _STATE_KIND:
@@ -296,13 +290,7 @@ def _state_int(d: Mapping[str, Any], key: str) -> int:
 
 def _state_float(d: Mapping[str, Any], key: str) -> float:
     """``d[key]`` as a finite float (not a bool); ValueError naming the key."""
-    val = d[key]
-    if isinstance(val, bool) or not isinstance(val, Real):
-        raise ValueError(f"key {key!r}: expected a number, got {val!r}")
-    out = float(val)
-    if not np.isfinite(out):
-        raise ValueError(f"key {key!r}: must be finite, got {val!r}")
-    return out
+    return _finite_number(d[key], key)
 
 
 def _state_bool(d: Mapping[str, Any], key: str) -> bool:

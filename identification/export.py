@@ -88,14 +88,7 @@ def model_from_dict(
         A missing or unknown key, a value of the wrong type (a string, a bool, a float
         ``nk``, a nested list) or a non-finite number; the message names the key.
     """
-    if not isinstance(d, Mapping):
-        raise ValueError(f"expected a dict, got {type(d).__name__}")
-    missing = [k for k in _DICT_KEYS if k not in d]
-    if missing:
-        raise ValueError(f"model dict is missing key(s) {missing}")
-    unknown = sorted(str(k) for k in d if k not in _DICT_KEYS)
-    if unknown:
-        raise ValueError(f"model dict has unknown key(s) {unknown}")
+    _check_keys(d, _DICT_KEYS, "model dict")
     if d["structure"] != _STRUCTURE_TAG:
         raise ValueError(f"key 'structure': expected {_STRUCTURE_TAG!r}, got "
                          f"{d['structure']!r}")
@@ -195,6 +188,18 @@ def model_to_control(model: Any) -> Any:
             "pip install clutch-ilc[control] (or pip install control)") from exc
     num, den = model._num_den()
     return control.TransferFunction(num, den, model.sample_time_s)
+
+
+def _check_keys(d: Any, keys: Any, what: str) -> None:
+    """ValueError unless ``d`` is a mapping with exactly ``keys`` (``what`` names it)."""
+    if not isinstance(d, Mapping):
+        raise ValueError(f"expected a dict, got {type(d).__name__}")
+    missing = [k for k in keys if k not in d]
+    if missing:
+        raise ValueError(f"{what} is missing key(s) {missing}")
+    unknown = sorted(str(k) for k in d if k not in keys)
+    if unknown:
+        raise ValueError(f"{what} has unknown key(s) {unknown}")
 
 
 def _finite_number(value: Any, key: str) -> float:
