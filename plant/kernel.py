@@ -161,6 +161,26 @@ def _shaft(k: float, g: float, phi0: float, f1: float, m1: float, f2: float,
     return (k * phi0 + g * (f1 - f2)) / (1.0 + g * (m1 + m2))
 
 
+@njit(cache=True, inline="always")
+def _capacity(p: np.ndarray, muy: np.ndarray, fn: float) -> float:
+    """Static torque capacity of the clutch at normal force ``fn`` (N), N m."""
+    return p[P_MUPEAK] * muy[0] * p[P_MUSCALE] * p[P_NRM] * fn
+
+
+@njit(cache=True, inline="always")
+def _slip_torque(p: np.ndarray, mux: np.ndarray, muy: np.ndarray, dw: float, fn: float,
+                 z: float, sgn0: float) -> float:
+    """Clutch torque while slipping at ``dw`` (rad/s), N m: friction with the plates
+    pressed (``fn`` > 0; direction ``sgn0`` at ``dw`` = 0), else the oil film's drag at
+    piston position ``z``."""
+    if fn > 0.0:
+        mu = p[P_MUSCALE] * np.interp(abs(dw), mux, muy)
+        sgn = math.copysign(1.0, dw) if dw != 0.0 else sgn0
+        return sgn * mu * p[P_NRM] * fn
+    film = (p[P_GAP] - z) / p[P_NSURF] + p[P_H0]
+    return p[P_KDRAG] * dw / film
+
+
 @njit(cache=True)
 def _driveline(s: np.ndarray, p: np.ndarray, mux: np.ndarray, muy: np.ndarray, fn: float,
                z_new: float, h: float) -> None:
@@ -190,7 +210,7 @@ def _driveline(s: np.ndarray, p: np.ndarray, mux: np.ndarray, muy: np.ndarray, f
     ki = p[P_KI]
     kg = kp + 0.5 * h * ki
     t_max = p[P_TGMAX]
-    cap = p[P_MUPEAK] * muy[0] * p[P_MUSCALE] * p[P_NRM] * fn
+    cap = _capacity(p, muy, fn)
     f_l, m_l = _body(2.0 * jl / h, wl0, -tl, cl, 0.0, 0.0, 0.0, 0.0, 0.0)
     sgn_hold = 1.0
     locked = False
@@ -246,13 +266,7 @@ def _driveline(s: np.ndarray, p: np.ndarray, mux: np.ndarray, muy: np.ndarray, f
 
     # --- slipping: the clutch torque of the step acts between drum and hub ---
     dw = win0 - wh0
-    if fn > 0.0:
-        mu = p[P_MUSCALE] * np.interp(abs(dw), mux, muy)
-        sgn = math.copysign(1.0, dw) if dw != 0.0 else sgn_hold
-        tc = sgn * mu * p[P_NRM] * fn
-    else:
-        film = (p[P_GAP] - z_new) / p[P_NSURF] + p[P_H0]
-        tc = p[P_KDRAG] * dw / film
+    tc = _slip_torque(p, mux, muy, dw, fn, z_new, sgn_hold)
     if held:
         win1 = w_ref
         tg = tc
@@ -474,7 +488,7 @@ def _step(s: np.ndarray, p: np.ndarray, mux: np.ndarray, muy: np.ndarray,
     j = p[P_J]
     t_hold = p[P_TLOAD] + p[P_CLOAD] * win  # torque that holds the output at input speed
     if s[S_STUCK] > 0.5:
-        cap = p[P_MUPEAK] * muy[0] * p[P_MUSCALE] * p[P_NRM] * fn
+        cap = _capacity(p, muy, fn)
         if abs(t_hold) <= cap:
             s[S_TORQUE] = t_hold
             s[S_ALPHA] = 0.0
@@ -485,17 +499,11 @@ def _step(s: np.ndarray, p: np.ndarray, mux: np.ndarray, muy: np.ndarray,
             return
         s[S_STUCK] = 0.0
     dw = win - wout
-    if fn > 0.0:
-        mu = p[P_MUSCALE] * np.interp(abs(dw), mux, muy)
-        sgn = math.copysign(1.0, dw) if dw != 0.0 else math.copysign(1.0, t_hold)
-        torque = sgn * mu * p[P_NRM] * fn
-    else:
-        film = (p[P_GAP] - z_new) / p[P_NSURF] + p[P_H0]
-        torque = p[P_KDRAG] * dw / film
+    torque = _slip_torque(p, mux, muy, dw, fn, z_new, math.copysign(1.0, t_hold))
     w_new = (j * wout + h * (torque - p[P_TLOAD])) / (j + h * p[P_CLOAD])
     dw_new = win - w_new
     if fn > 0.0 and dw != 0.0 and dw * dw_new <= 0.0:
-        cap = p[P_MUPEAK] * muy[0] * p[P_MUSCALE] * p[P_NRM] * fn
+        cap = _capacity(p, muy, fn)
         if abs(t_hold) <= cap:
             theta = dw / (dw - dw_new)
             s[S_THOUT] += theta * h * 0.5 * (wout + win) + (1.0 - theta) * h * win
