@@ -365,7 +365,7 @@ def all_fell_back(state: CampaignState) -> bool:
     return bool(rows) and all(int(r.get("fallback", 0)) for r in rows)
 
 
-def summary(state: CampaignState) -> dict:
+def summary(state: CampaignState, validation=None) -> dict:
     """The scalar content of ``summary.json``: the contract's keys first; sweep.csv's columns.
 
     ``figures_from`` says whether the engagement times and jerks (``final_*``, ``first_*``,
@@ -377,7 +377,9 @@ def summary(state: CampaignState) -> dict:
     the same, the names before 0.2). Numbers in s, rad/s^3, bar; gamma in 1/command unit;
     floats with 15 significant digits (:func:`experiments.results.tidy`), so that the file
     and a sweep's row say the same.
-    :func:`write_results` adds the nested provenance (:func:`provenance`).
+    :func:`write_results` adds the nested provenance (:func:`provenance`). ``validation``:
+    the campaign's :func:`~experiments.validation.validate_campaign`, where the caller has
+    it already (computed here otherwise).
     """
     from experiments.export import git_commit, inverse_gamma_unit, package_version
     from experiments.validation import validate_campaign, validation_columns
@@ -393,7 +395,8 @@ def summary(state: CampaignState) -> dict:
     measured = [_measured(r) for r in state.rows if r["iteration"] >= 1]
     conv_m = converged_iteration(measured)
     last_m = measured[-1] if measured else None
-    val = validation_columns(validate_campaign(state), int(last["iteration"])) if rows else {}
+    v = validation if validation is not None else (validate_campaign(state) if rows else None)
+    val = validation_columns(v, int(last["iteration"])) if rows else {}
     cfg = state.controller.config
     m = state.meta
     out = {
@@ -512,7 +515,7 @@ def write_results(state: CampaignState, out: Path, *, plots: bool = True) -> Non
     v = validate_campaign(state)
     rows = [{**r, **validation_columns(v, int(r["iteration"]))} for r in state.rows]
     save_csv(out / "iterations.csv", rows, COLUMNS)
-    save_json(out / "summary.json", {**summary(state), **provenance(state, v)})
+    save_json(out / "summary.json", {**summary(state, v), **provenance(state, v)})
     save_npz(out / "traces.npz", state.traces)
     save_models_json(out / "models.json", state, v)
     save_results_mat(out / "results.mat", state, v)
@@ -698,7 +701,8 @@ def format_summary(state: CampaignState, out: Path) -> str:
     from experiments.export import command_unit, inverse_gamma_unit
     from experiments.validation import validate_campaign, validation_columns
 
-    s = summary(state)
+    v = validate_campaign(state)
+    s = summary(state, v)
     m = state.meta
     cfg = state.controller.config
     truth = s["figures_from"] == "truth"
@@ -720,7 +724,6 @@ def format_summary(state: CampaignState, out: Path) -> str:
     n = s["iterations"]
     lines = [head, f"iteration 0 is the feed-forward engagement (ff), iterations 1-{n} the "
                    f"optimised ones: {s['engagements']} engagements"]
-    v = validate_campaign(state)
     g_unit = inverse_gamma_unit(cfg)
     # (title, unit, key or function of the row, width, digits; None: an integer)
     cols = [("it", "", None, 4, None)]
