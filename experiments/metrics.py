@@ -35,6 +35,7 @@ import math
 import numpy as np
 from scipy import signal
 
+from ilc.speeds import lowpass, output_jerk_rad_s3
 from plant.interface import Engagement, normalized_slip
 
 SYNC_SLIP = 0.01
@@ -218,23 +219,9 @@ largest ``|measured - true|`` engagement time in s (compliant: in 95 % of engage
 the range of measured / true max |jerk|; None: no bound (the measured jerk is the hub's, the
 true one the load's)."""
 
-_PAD_S = 0.3
-"""Padding of the zero-phase filter at each end, s (the 10 Hz filter settles in ~0.1 s)."""
-
-
 def _lowpass(x: np.ndarray, dt: float, cutoff_hz: float) -> np.ndarray:
-    """Zero-phase 2nd-order Butterworth low pass (as :func:`jerk_rad_s3`), padded robustly.
-
-    Each end is padded with the median of its first or last 20 ms instead of the end sample
-    alone, so the noise of one sample at the end of a measured record makes no spike.
-    """
-    if not cutoff_hz or cutoff_hz >= 0.5 / dt or x.size < 3:
-        return np.asarray(x, dtype=float)
-    b, a = signal.butter(2, cutoff_hz, fs=1.0 / dt)
-    n = max(int(round(_PAD_S / dt)), 3)
-    m = max(int(round(0.02 / dt)), 1)
-    xp = np.concatenate([np.full(n, np.median(x[:m])), x, np.full(n, np.median(x[-m:]))])
-    return signal.filtfilt(b, a, xp, padtype=None)[n:-n]
+    """:func:`ilc.speeds.lowpass` (the controller judges its own jerk with the same filter)."""
+    return lowpass(x, dt, cutoff_hz)
 
 
 def _fill_gaps(x: np.ndarray) -> np.ndarray:
@@ -352,10 +339,7 @@ def _contact_time(t: np.ndarray, slip: np.ndarray, level: float) -> float:
 
 
 def _jerk(t: np.ndarray, w_out: np.ndarray, cutoff_hz: float) -> np.ndarray:
-    if t.size < 3 or not np.isfinite(w_out).all():
-        return np.full(t.shape, np.nan)
-    dt = float(t[1] - t[0])
-    return np.gradient(_lowpass(np.gradient(w_out, dt), dt, cutoff_hz), dt)
+    return output_jerk_rad_s3(t, w_out, cutoff_hz)
 
 
 def _max_jerk_after(t: np.ndarray, w_out: np.ndarray, tc: float, cutoff_hz: float) -> float:

@@ -272,11 +272,37 @@ class UpdateGate:
               "a number below 100")
 
 
+@dataclass(frozen=True)
+class RampGuard:
+    """The pressure ramp from contact to K1* lengthened where the sensors show it too hard.
+
+    The shipped N is the ramp that spends the LP's slip-acceleration budget
+    (:func:`~ilc.lowlevel.spec.ramp_samples`); on a plant whose torque rises more steeply
+    than linearly after contact (a stiff cushion spring, a contact under pressure) that
+    ramp jerks more than the budget says. After an engagement that went as planned, a
+    measured output jerk from contact to K1* above ``jerk_fraction`` of the comfort limit
+    adds one sample to N, up to ``n_max`` (None: ``lp.k1_min - 1``), with p1 rescaled so
+    that the slip at K1* stays where it was. N never shortens again, so it cannot chatter;
+    with period-timed speed sensors (tooth wheels, which smear the jerk at contact) it
+    rests.
+    """
+
+    jerk_fraction: float = 0.95
+    n_max: int | None = None
+
+    def __post_init__(self) -> None:
+        _need(self, "jerk_fraction", _finite(self.jerk_fraction)
+              and 0.0 < self.jerk_fraction <= 1.0, "in (0, 1]")
+        _need(self, "n_max", self.n_max is None or (isinstance(self.n_max, int)
+              and not isinstance(self.n_max, bool) and self.n_max >= 1),
+              "an integer >= 1 or None")
+
+
 _EXTENSIONS = {"valve_dead_zone": ValveDeadZone, "slip_integrator": SlipIntegrator,
                "pressure_poles": PressurePoleLimit, "tail": LockupTail,
                "kiss_floor": KissFloor, "measured_s1": MeasuredS1, "contact": ContactShaping,
                "p1_step": P1StepScaling, "model_dead_band": ModelDeadBand,
-               "settled": SettledBands, "update_gate": UpdateGate}
+               "settled": SettledBands, "update_gate": UpdateGate, "ramp_guard": RampGuard}
 
 
 @dataclass(frozen=True)
@@ -307,7 +333,7 @@ class ControllerConfig:
     p1_0_bar : float
         Initial transition pressure, bar.
     valve_dead_zone, slip_integrator, pressure_poles, tail, kiss_floor, measured_s1, contact,
-    p1_step, model_dead_band, settled, update_gate
+    p1_step, model_dead_band, settled, update_gate, ramp_guard
         Extension blocks (see their classes); None: off.
     """
 
@@ -331,6 +357,7 @@ class ControllerConfig:
     model_dead_band: ModelDeadBand | None = None
     settled: SettledBands | None = None
     update_gate: UpdateGate | None = None
+    ramp_guard: RampGuard | None = None
 
     def __post_init__(self) -> None:
         if self.command_kind not in COMMAND_KINDS:

@@ -24,6 +24,7 @@ from ilc.contact import crossing_time, detect_contact, slip_at
 from ilc.laws import (
     contact_timing_error,
     p1_trust,
+    saturated,
     secant_step_bar,
     update_inverse_gamma,
     update_p1,
@@ -31,7 +32,7 @@ from ilc.laws import (
 from ilc.lowlevel import LowLevelOptimizer, LowLevelResult, ModelSet
 from ilc.model_bank import ModelBank
 from ilc.plausibility import check_measurement
-from ilc.speeds import condition_measurement
+from ilc.speeds import condition_measurement, output_jerk_rad_s3
 from plant.interface import Measurement, normalized_slip
 
 log = logging.getLogger("ilc")
@@ -161,6 +162,10 @@ class LearningController:
         self.refused_measurements = 0
         """Engagements whose measurement the plausibility layer refused."""
         self._last_measurement: Measurement | None = None
+        self.ramp_samples = int(config.lp.n_contact)
+        """N of the next plan: samples of the pressure ramp from contact to K1*
+        (:class:`~ilc.config.RampGuard` lengthens it)."""
+        self._as_planned = False
 
     # -- what the plan is made of ---------------------------------------------------------
     @property
@@ -221,6 +226,12 @@ class LearningController:
             return min(lp.p_ub_bar, lp.u_ub - 0.5)
         return lp.p_ub_bar
 
+    def lp_spec(self):
+        """The LP of the next plan: ``config.lp`` with N = :attr:`ramp_samples`."""
+        lp = self.config.lp
+        return lp if lp.n_contact == self.ramp_samples else lp.replace(
+            n_contact=self.ramp_samples)
+
     # -- the lock-up tail -----------------------------------------------------------------
     def sync_index(self, result: LowLevelResult) -> int | None:
         """First sample from which the predicted slip stays below the tail's ``sync_slip``
@@ -268,6 +279,7 @@ class LearningController:
         the LP has no feasible K1 with it)."""
         cap = self.contact_pressure_bar()
         s_init = self.slip_at_switch()
+        self.optimizer.spec = self.lp_spec()
         res = self.optimizer.solve(self.models, self.gamma, self.p1_bar, s_init=s_init,
                                    p_contact_max_bar=cap, deadline_s=deadline_s)
         if not res.ok and cap is not None and not self._spent(deadline_s):
@@ -418,6 +430,8 @@ class LearningController:
         laws = self.config.laws
         db = laws.dead_band if widen == 1.0 else min(laws.dead_band * widen, 0.9)
         timing = contact_timing_error(used.t_start_pred_s, t_start, laws, db)
+        self._as_planned = timing == 0.0 and math.isfinite(s1) and saturated(
+            (laws.s1_target - s1) / laws.varsigma, db) == 0.0
         inv_used, p1_used = 1.0 / self.gamma, self.p1_bar
         inv = update_inverse_gamma(inv_used, used.t_start_pred_s, t_start, laws, db)
         floor = self.holding_floor_bar()
@@ -426,7 +440,8 @@ class LearningController:
             inv = floor
         self.gamma = 1.0 / inv
         p1 = update_p1(self.p1_bar, s1, laws, timing=timing,
-                       sensitivity_per_bar=self.bank.p1_sensitivity_per_bar(),
+                       sensitivity_per_bar=self.bank.p1_sensitivity_per_bar(
+                           self.ramp_samples),
                        scaling=self.config.p1_step, dead_band=db)
         p1_ok = math.isfinite(s1) and p1_trust(timing, self.config.p1_step) > 0.0
         if self.config.p1_step is not None and self.config.p1_step.secant and p1_ok:
@@ -512,6 +527,8 @@ class LearningController:
             if kept is None:  # an engagement as predicted leaves the LP's data as they were
                 self._last_s1 = s1
             self._apply_laws(used, t_start, s1, widen)
+            if self._as_planned and (kept is not None or self.config.model_dead_band is None):
+                self._guard_ramp(used, measurement, t_start)
         self._update_settled(optimised and kept is not None, before)
         t0 = time.perf_counter()
         if kept is not None:
@@ -523,6 +540,68 @@ class LearningController:
                        else self.bank.update(u, p, s, switch))
         return self._report(plan, t_start, s1, fits, time.perf_counter() - t0, updates,
                             before=before)
+
+    def measured_jerk_ratios(self, measurement: Measurement, k1: int, t_start_s: float
+                             ) -> tuple[float, float]:
+        """Largest output jerk the sensors show from contact to K1* and from K1* on, each
+        over the comfort limit (``comfort_sddot_max_per_s2`` x the input speed before
+        contact); NaN where it cannot be told (no contact, no input speed, NaN samples)."""
+        t = np.asarray(measurement.t, dtype=float)
+        if not math.isfinite(t_start_s) or t.size < 3:
+            return math.nan, math.nan
+        w_in = np.asarray(measurement.speed_in_rad_s, dtype=float)
+        before = w_in[t < t_start_s]
+        speed = float(np.median(before)) if before.size else math.nan
+        if not (math.isfinite(speed) and speed > 0):
+            return math.nan, math.nan
+        limit = self.config.comfort_sddot_max_per_s2 * speed
+        jerk = np.abs(output_jerk_rad_s3(t, measurement.speed_out_rad_s))
+        t_switch = k1 * self.sample_time_s
+        out = []
+        for sel in ((t >= t_start_s) & (t < t_switch), t >= max(t_switch, t_start_s)):
+            vals = jerk[sel]
+            out.append(float(vals.max()) / limit if vals.size and np.isfinite(vals).all()
+                       else math.nan)
+        return out[0], out[1]
+
+    def _guard_ramp(self, used: LowLevelResult, measurement: Measurement,
+                    t_start: float) -> None:
+        """:class:`~ilc.config.RampGuard` after an optimised engagement that went as planned
+        (contact time and slip at K1* within the dead bands of eqs. 2 and 3, the slip as the
+        model predicted): a measured jerk from contact to K1* above the guard's fraction of
+        the limit lengthens the ramp by one sample, p1 rescaled to keep s1."""
+        ext = self.config.ramp_guard
+        if ext is None or self.period_timed_speeds:
+            return
+        n_max = self.config.lp.k1_min - 1 if ext.n_max is None else ext.n_max
+        n = self.ramp_samples
+        if n >= n_max:
+            return
+        r_ramp, _ = self.measured_jerk_ratios(measurement, int(used.k1), t_start)
+        if not (math.isfinite(r_ramp) and r_ramp > ext.jerk_fraction):
+            return
+        self._rescale_p1(used, n, n + 1)
+        self.ramp_samples = n + 1
+        self._p1_secant = None  # the s1(p1) line of another ramp
+        log.info("ramp guard: jerk from contact to K1* %.2f of the limit; N %d -> %d "
+                 "samples, p1 %.3f bar", r_ramp, n, n + 1, self.p1_bar)
+
+    def _rescale_p1(self, used: LowLevelResult, n_old: int, n_new: int) -> None:
+        """p1 for a ramp of ``n_new`` samples that takes the slip as far by K1* as the
+        ramp of ``n_old`` did: the slip falls with the sum of the pressure above the kiss
+        point over the ramp, ``N ((p_c + p1) / 2 - p_kiss)`` (``p_c`` the planned pressure
+        at contact). Unchanged without a kiss point or a planned contact pressure."""
+        kiss = self.kiss_point_bar()
+        k = int(used.k1) - n_old
+        p = used.pressure_bar
+        if not math.isfinite(kiss) or p is None or not 0 <= k < p.size:
+            return
+        p_c = float(p[k])
+        p1 = 2.0 * kiss - p_c + (n_old / n_new) * (p_c + self.p1_bar - 2.0 * kiss)
+        if not math.isfinite(p1):
+            return
+        lo, hi = self.config.laws.p1_bounds_bar
+        self.p1_bar = float(min(np.clip(p1, lo, hi), self.p1_reach_bar()))
 
     def _plausible_contact(self, t_start: float, plan: Plan) -> float:
         """The detected contact time, or NaN where it cannot be true.
@@ -598,6 +677,7 @@ class LearningController:
             "last_feasible": None if self.last_feasible is None
             else self.last_feasible.to_dict(),
             "k1_previous": self.optimizer._k1_previous,
+            "ramp_samples": self.ramp_samples,
         }
 
     @classmethod
@@ -632,6 +712,7 @@ class LearningController:
             ctl.last_feasible = None if lf is None else LowLevelResult.from_dict(lf)
             k1 = state["k1_previous"]
             ctl.optimizer._k1_previous = None if k1 is None else int(k1)
+            ctl.ramp_samples = int(state.get("ramp_samples", ctl.config.lp.n_contact))
         except (KeyError, TypeError, IndexError) as exc:
             raise ValueError(f"incomplete learning-controller state: {exc!r}") from None
         if not (math.isfinite(ctl.gamma) and ctl.gamma > 0 and math.isfinite(ctl.p1_bar)):

@@ -146,13 +146,14 @@ class ModelBank:
             return math.nan
         return float(fill.y_offset + fill.dc_gain * (u0 - fill.u_offset))
 
-    def p1_sensitivity_per_bar(self) -> float:
+    def p1_sensitivity_per_bar(self, n_contact: int | None = None) -> float:
         """Fall of the slip at K1* per bar of p1 the slip model predicts, 1/bar.
 
-        Over the N samples from contact to K1* the pressure ramps linearly to p1, so a bar
-        more of p1 adds half a bar on average; the slip-rate gain turns that into slip. For
-        a current command the filling model's DC gain converts units. NaN without a model
-        or without the slip integrator (a generic slip model has no rate gain).
+        Over the N samples (``n_contact``, default the LP's) from contact to K1* the
+        pressure ramps linearly to p1, so a bar more of p1 adds half a bar on average; the
+        slip-rate gain turns that into slip. For a current command the filling model's DC
+        gain converts units. NaN without a model or without the slip integrator (a generic
+        slip model has no rate gain).
         """
         slip = self.slip.model
         if slip is None or self.config.slip_integrator is None:
@@ -162,7 +163,8 @@ class ModelBank:
             fill = self.filling_pressure.model
             bar_per_unit = float(fill.dc_gain) if fill is not None else math.nan
             gain = gain / bar_per_unit if bar_per_unit > 0 else math.nan
-        return gain * self.config.lp.n_contact / 2.0
+        n = self.config.lp.n_contact if n_contact is None else int(n_contact)
+        return gain * n / 2.0
 
     # -- learning -------------------------------------------------------------------------
     def update(self, u: np.ndarray, p: np.ndarray, s: np.ndarray, switch: int

@@ -16,8 +16,17 @@ import dataclasses
 import math
 
 import numpy as np
+from scipy import signal
 
 from plant.interface import Measurement
+
+JERK_FILTER_HZ = 10.0
+"""Bandwidth at which an output jerk is judged, Hz (ISO 2631-1 weights whole-body
+vibration mostly below 10 Hz): a zero-phase 2nd-order Butterworth low pass of the
+acceleration before it is differentiated."""
+
+PAD_S = 0.3
+"""Padding of the zero-phase filter at each end, s (the 10 Hz filter settles in ~0.1 s)."""
 
 HELD_FRACTION = 0.5
 """A speed whose non-zero samples repeat the previous one this often is period-timed."""
@@ -93,3 +102,37 @@ def condition_measurement(m: Measurement) -> Measurement:
         if is_period_timed(w):
             changes[name] = retime_period_speed(m.t, w)
     return dataclasses.replace(m, **changes) if changes else m
+
+
+def lowpass(x: np.ndarray, dt_s: float, cutoff_hz: float = JERK_FILTER_HZ) -> np.ndarray:
+    """Zero-phase 2nd-order Butterworth low pass of a uniformly sampled signal.
+
+    Each end is padded over :data:`PAD_S` with the median of its first or last 20 ms
+    instead of the end sample alone, so the noise of one sample at the end of a measured
+    record makes no spike. A cutoff of 0 or at or above Nyquist returns the signal.
+    """
+    x = np.asarray(x, dtype=float)
+    if not cutoff_hz or cutoff_hz >= 0.5 / dt_s or x.size < 3:
+        return x
+    b, a = signal.butter(2, cutoff_hz, fs=1.0 / dt_s)
+    n = max(int(round(PAD_S / dt_s)), 3)
+    m = max(int(round(0.02 / dt_s)), 1)
+    xp = np.concatenate([np.full(n, np.median(x[:m])), x, np.full(n, np.median(x[-m:]))])
+    return signal.filtfilt(b, a, xp, padtype=None)[n:-n]
+
+
+def output_jerk_rad_s3(t_s: np.ndarray, speed_out_rad_s: np.ndarray,
+                       cutoff_hz: float = JERK_FILTER_HZ) -> np.ndarray:
+    """The output shaft's jerk from its measured speed, rad/s^3: differentiated, low-passed
+    at ``cutoff_hz`` (:func:`lowpass`) and differentiated again. NaN everywhere where the
+    speed is not finite or the record has fewer than 3 samples.
+
+    It is the jerk of the shaft the output sensor reads (the clutch hub: the load's with a
+    rigid shaft, more than the load's where a compliant shaft lets the hub ring).
+    """
+    t = np.asarray(t_s, dtype=float)
+    w = np.asarray(speed_out_rad_s, dtype=float)
+    if t.size < 3 or w.shape != t.shape or not np.isfinite(w).all():
+        return np.full(t.shape, np.nan)
+    dt = float(t[1] - t[0])
+    return np.gradient(lowpass(np.gradient(w, dt), dt, cutoff_hz), dt)

@@ -7,7 +7,7 @@ import dataclasses
 import pytest
 
 from ilc import ControllerConfig, LearningController, presets
-from ilc.lowlevel import LPSpec
+from ilc.lowlevel import LPSpec, ramp_samples
 
 
 def test_paper_carries_the_papers_values():
@@ -46,7 +46,7 @@ def test_default_is_the_paper_plus_named_extensions(kind):
     cfg = presets.default(kind)
     on = set(cfg.extensions())
     expected = {"slip_integrator", "pressure_poles", "tail", "kiss_floor", "measured_s1",
-                "p1_step", "update_gate", "lp.pressure_piston", "lp.pressure_ramp",
+                "p1_step", "update_gate", "ramp_guard", "lp.pressure_piston", "lp.pressure_ramp",
                 "lp.switch_jerk",
                 "lp.landing"}
     if kind == "current":
@@ -59,9 +59,28 @@ def test_default_is_the_paper_plus_named_extensions(kind):
     changed = {f.name for f in dataclasses.fields(LPSpec)
                if getattr(cfg.lp, f.name) != getattr(paper_lp, f.name)
                and f.name not in {n.removeprefix("lp.") for n in on}}
-    assert changed == ({"piston_pole_hz", "beta", "sddot_max_per_s2"}
+    assert changed == ({"piston_pole_hz", "beta", "sddot_max_per_s2", "n_contact"}
                        | ({"sdot_max_per_s"} if kind == "pressure" else set()))
     assert cfg.lp.piston_pole_hz == 1.5
+    # N is not a tuned number: the ramp that spends the LP's slip-acceleration budget
+    assert cfg.lp.n_contact == ramp_samples(cfg.lp.sddot_max_per_s2, cfg.laws.s1_target,
+                                            cfg.lp.sample_time_s) == 16
+
+
+def test_ramp_samples_is_the_ramp_of_constant_slip_acceleration():
+    # a torque rising linearly from contact: s(t) = 1 - a t^2 / 2 reaches s1* at
+    # t = sqrt(2 (1 - s1*) / a); at 8 /s^2 and s1* = 0.9 that is 0.158 s -> 16 samples of 10 ms
+    assert ramp_samples(8.0, 0.9, 0.01) == 16
+    assert ramp_samples(12.0, 0.9, 0.01) == 13  # 0.129 s at the comfort limit itself
+    assert ramp_samples(5.0, 0.9, 0.01) == 20  # 0.2 s exactly: the paper preset's N
+    # the ramp of N samples keeps the slip acceleration at or below the budget
+    for a in (3.0, 5.5, 8.0, 12.0, 30.0):
+        n = ramp_samples(a, 0.9, 0.01)
+        assert 2.0 * 0.1 / (n * 0.01) ** 2 <= a * (1 + 1e-9)
+        assert n == 2 or 2.0 * 0.1 / ((n - 1) * 0.01) ** 2 > a
+    for bad in ((0.0, 0.9, 0.01), (8.0, 1.0, 0.01), (8.0, 0.9, -0.01)):
+        with pytest.raises(ValueError):
+            ramp_samples(*bad)
 
 
 def test_preset_by_name_and_controller_default():

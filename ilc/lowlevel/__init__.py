@@ -47,6 +47,7 @@ from ilc.lowlevel.spec import (
     PressureRamp,
     SolverOptions,
     SwitchJerk,
+    ramp_samples,
 )
 
 __all__ = [
@@ -55,5 +56,5 @@ __all__ = [
     "CandidateLog", "FillCap", "IOModel", "LPData", "LPInstance", "LPOutcome", "LPSpec",
     "LPStructure", "Landing", "LowLevelOptimizer", "LowLevelResult", "ModelSet",
     "PressureDrivenPiston", "PressureRamp", "Refused", "SolverOptions",
-    "SwitchJerk", "make_lp_data", "pre_switch_slip", "solve_low_level",
+    "SwitchJerk", "make_lp_data", "pre_switch_slip", "ramp_samples", "solve_low_level",
 ]

@@ -189,8 +189,9 @@ class LowLevelOptimizer:
 
     # -- building blocks --------------------------------------------------------------------
     def structure(self, k1: int, orders: tuple) -> LPStructure:
-        """The (cached) standard-form pattern for ``k1`` and the model orders."""
-        key = (k1, orders)
+        """The (cached) standard-form pattern for ``k1``, the model orders and the current
+        ``spec`` (a controller that learns N or a bound sets ``spec`` between plans)."""
+        key = (k1, orders, self.spec)
         st = self._structures.get(key)
         if st is None:
             st = self._structures[key] = LPStructure.build(k1, self.spec, orders)

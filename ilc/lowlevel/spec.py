@@ -247,6 +247,18 @@ _BLOCKS = {"pressure_piston": PressureDrivenPiston, "pressure_ramp": PressureRam
            "switch_jerk": SwitchJerk, "landing": Landing, "fill_cap": FillCap}
 
 
+def ramp_samples(sddot_per_s2: float, s1_target: float, sample_time_s: float) -> int:
+    """Samples N of a torque ramp from contact that takes the slip from 1 to ``s1_target``
+    with the slip acceleration ``sddot_per_s2`` (1/s^2): ``ceil(sqrt(2 (1 - s1*) / a) /
+    Ts)``, at least 2. A torque that rises linearly from zero gives the slip a constant
+    second derivative, so this is the ramp that spends the slip phase's jerk budget."""
+    if not (sddot_per_s2 > 0 and 0.0 < s1_target < 1.0 and sample_time_s > 0):
+        raise ValueError("ramp_samples needs a > 0, 0 < s1* < 1 and Ts > 0, got "
+                         f"{sddot_per_s2!r}, {s1_target!r}, {sample_time_s!r}")
+    return max(int(math.ceil(math.sqrt(2.0 * (1.0 - s1_target) / sddot_per_s2)
+                             / sample_time_s - 1e-9)), 2)
+
+
 # ---------------------------------------------------------------------------------------------
 # how it is solved
 # ---------------------------------------------------------------------------------------------
