@@ -276,10 +276,11 @@ class UpdateGate:
 class RampGuard:
     """The pressure ramp from contact to K1* lengthened where the sensors show it too hard.
 
-    The shipped N is the ramp that spends the LP's slip-acceleration budget
-    (:func:`~ilc.lowlevel.spec.ramp_samples`); on a plant whose torque rises more steeply
-    than linearly after contact (a stiff cushion spring, a contact under pressure) that
-    ramp jerks more than the budget says. After an engagement that went as planned, a
+    An extension, off in both presets. Meant for N set to the ramp that spends the LP's
+    slip-acceleration budget (:func:`~ilc.lowlevel.spec.ramp_samples`: 16 samples at
+    8 /s^2 instead of 20); on a plant whose torque rises more steeply than linearly after
+    contact (a stiff cushion spring, a contact under pressure) that ramp jerks more than
+    the budget says. After an engagement that went as planned, a
     measured output jerk from contact to K1* above ``jerk_fraction`` of the comfort limit
     adds one sample to N, up to ``n_max`` (None: ``lp.k1_min - 1``), with p1 rescaled so
     that the slip at K1* stays where it was. N never shortens again, so it cannot chatter;

@@ -8,10 +8,7 @@
   :mod:`ilc.config` and :mod:`ilc.lowlevel.spec`, with the values they were measured at
   (``docs/design-notes.md`` has the measurements). It differs from the paper in four of the
   paper's own numbers: the piston pole (1.5 Hz), beta, the LP's slip-acceleration bound (8 of
-  the 12 /s^2 comfort limit: a design margin), N (the samples of the pressure ramp from
-  contact to K1*: 16, the ramp that spends the same slip-acceleration budget,
-  :func:`~ilc.lowlevel.spec.ramp_samples`, instead of 20) and, for a pressure command, the
-  slip-rate bound.
+  the 12 /s^2 comfort limit: a design margin) and, for a pressure command, the slip-rate bound.
 
 Options resolve in one order: an explicit value (argument, configuration file, CLI option)
 over the preset over the dataclass literal. Both presets take ``command_kind``: ``"current"``
@@ -31,7 +28,6 @@ from ilc.config import (
     MeasuredS1,
     ModelDeadBand,
     PressurePoleLimit,
-    RampGuard,
     SettledBands,
     SlipIntegrator,
     UpdateGate,
@@ -45,7 +41,6 @@ from ilc.lowlevel.spec import (
     PressureDrivenPiston,
     PressureRamp,
     SwitchJerk,
-    ramp_samples,
 )
 
 PRESSURE_FEEDFORWARD = FeedforwardProfile(segments=(
@@ -91,13 +86,10 @@ def default(command_kind: str = "pressure") -> ControllerConfig:
         laws=LearningLaws(rho=-0.6), gamma0=1.0 / 5.5, p1_0_bar=6.0,
         slip_integrator=SlipIntegrator(), pressure_poles=PressurePoleLimit(),
         kiss_floor=KissFloor(), measured_s1=MeasuredS1(), p1_step=P1StepScaling(),
-        update_gate=UpdateGate(), ramp_guard=RampGuard())
-    sddot = 8.0  # the LP's jerk budget, 1/s^2: 2/3 of the comfort limit
-    # the ramp from contact to K1* spends the same budget (issue 16; design notes)
-    n_ramp = ramp_samples(sddot, LearningLaws().s1_target, LPSpec().sample_time_s)
+        update_gate=UpdateGate())
     extensions = dict(pressure_piston=PressureDrivenPiston(), pressure_ramp=PressureRamp(),
                       switch_jerk=SwitchJerk(), landing=Landing(), piston_pole_hz=1.5,
-                      sddot_max_per_s2=sddot, n_contact=n_ramp)
+                      sddot_max_per_s2=8.0)
     if _kind(command_kind) == "current":
         return ControllerConfig(
             lp=LPSpec(beta=1.0, **extensions), valve_dead_zone=ValveDeadZone(),

@@ -46,7 +46,7 @@ def test_default_is_the_paper_plus_named_extensions(kind):
     cfg = presets.default(kind)
     on = set(cfg.extensions())
     expected = {"slip_integrator", "pressure_poles", "tail", "kiss_floor", "measured_s1",
-                "p1_step", "update_gate", "ramp_guard", "lp.pressure_piston", "lp.pressure_ramp",
+                "p1_step", "update_gate", "lp.pressure_piston", "lp.pressure_ramp",
                 "lp.switch_jerk",
                 "lp.landing"}
     if kind == "current":
@@ -59,12 +59,9 @@ def test_default_is_the_paper_plus_named_extensions(kind):
     changed = {f.name for f in dataclasses.fields(LPSpec)
                if getattr(cfg.lp, f.name) != getattr(paper_lp, f.name)
                and f.name not in {n.removeprefix("lp.") for n in on}}
-    assert changed == ({"piston_pole_hz", "beta", "sddot_max_per_s2", "n_contact"}
+    assert changed == ({"piston_pole_hz", "beta", "sddot_max_per_s2"}
                        | ({"sdot_max_per_s"} if kind == "pressure" else set()))
     assert cfg.lp.piston_pole_hz == 1.5
-    # N is not a tuned number: the ramp that spends the LP's slip-acceleration budget
-    assert cfg.lp.n_contact == ramp_samples(cfg.lp.sddot_max_per_s2, cfg.laws.s1_target,
-                                            cfg.lp.sample_time_s) == 16
 
 
 def test_ramp_samples_is_the_ramp_of_constant_slip_acceleration():

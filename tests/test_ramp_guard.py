@@ -1,4 +1,5 @@
-"""The ramp from contact: N from the jerk budget, lengthened where the measured jerk is high."""
+"""The ramp from contact: N from the jerk budget, lengthened where the measured jerk is high
+(the opt-in extension of docs/design-notes.md, "The ramp from contact")."""
 
 from __future__ import annotations
 
@@ -9,7 +10,7 @@ import pytest
 
 from ilc import LearningController, presets
 from ilc.config import ControllerConfig, RampGuard
-from ilc.lowlevel import LowLevelResult
+from ilc.lowlevel import LowLevelResult, ramp_samples
 from ilc.speeds import output_jerk_rad_s3
 from plant.interface import Measurement
 
@@ -53,10 +54,16 @@ def test_measured_jerk_ratios_split_at_the_switch():
     assert all(math.isnan(r) for r in ctl.measured_jerk_ratios(m, 40, math.nan))
 
 
-def test_default_ramp_spends_the_budget_and_the_guard_lengthens_it():
-    ctl = LearningController(presets.default())
+def _budget_ramp() -> ControllerConfig:
+    """The default with the ramp that spends its budget and the guard (the extension)."""
+    cfg = presets.default()
+    n = ramp_samples(cfg.lp.sddot_max_per_s2, cfg.laws.s1_target, cfg.lp.sample_time_s)
+    return cfg.replace(lp=cfg.lp.replace(n_contact=n), ramp_guard=RampGuard())
+
+
+def test_budget_ramp_spends_the_budget_and_the_guard_lengthens_it():
+    ctl = LearningController(_budget_ramp())
     assert ctl.ramp_samples == ctl.config.lp.n_contact == 16
-    assert ctl.config.ramp_guard == RampGuard()
     ctl.p1_bar = 5.0
     # a ramp that jerks at 1.1 x the limit: one sample more, p1 rescaled down so that the
     # slip at K1* stays (the sum of the pressure above the kiss point over the ramp)
@@ -77,14 +84,14 @@ def test_default_ramp_spends_the_budget_and_the_guard_lengthens_it():
     for _ in range(10):
         ctl._guard_ramp(_used(40, ctl.ramp_samples, 3.5), hard, t_start=0.2)
     assert ctl.ramp_samples == 20
-    rest = LearningController(presets.default())
+    rest = LearningController(_budget_ramp())
     rest.period_timed_speeds = True
     rest._guard_ramp(_used(36, 16, 3.5), hard, t_start=0.2)
     assert rest.ramp_samples == 16
 
 
 def test_ramp_guard_survives_a_state_round_trip():
-    ctl = LearningController(presets.default())
+    ctl = LearningController(_budget_ramp())
     ctl.ramp_samples = 18
     again = LearningController.from_state_dict(ctl.state_dict())
     assert again.ramp_samples == 18 and again.lp_spec().n_contact == 18
@@ -101,8 +108,7 @@ def test_ramp_guard_refuses_bad_settings(kw):
         RampGuard(**kw)
 
 
-def test_paper_preset_has_no_guard_and_keeps_n20():
-    cfg = presets.paper()
-    assert cfg.ramp_guard is None and cfg.lp.n_contact == 20
-    assert LearningController(cfg).lp_spec() is cfg.lp
-    assert isinstance(cfg, ControllerConfig)
+def test_presets_have_no_guard_and_keep_n20():
+    for cfg in (presets.paper(), presets.default(), presets.default("current")):
+        assert cfg.ramp_guard is None and cfg.lp.n_contact == 20
+        assert LearningController(cfg).lp_spec() is cfg.lp
