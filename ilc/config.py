@@ -273,37 +273,40 @@ class UpdateGate:
 
 
 @dataclass(frozen=True)
-class RampGuard:
-    """The pressure ramp from contact to K1* lengthened where the sensors show it too hard.
+class JerkGuard:
+    """The LP's design margin removed where the sensors can watch the jerk.
 
-    An extension, off in both presets. Meant for N set to the ramp that spends the LP's
-    slip-acceleration budget (:func:`~ilc.lowlevel.spec.ramp_samples`: 16 samples at
-    8 /s^2 instead of 20); on a plant whose torque rises more steeply than linearly after
-    contact (a stiff cushion spring, a contact under pressure) that ramp jerks more than
-    the budget says. After an engagement that went as planned, a
-    measured output jerk from contact to K1* above ``jerk_fraction`` of the comfort limit
-    adds one sample to N, up to ``n_max`` (None: ``lp.k1_min - 1``), with p1 rescaled so
-    that the slip at K1* stays where it was. N never shortens again, so it cannot chatter;
-    with period-timed speed sensors (tooth wheels, which smear the jerk at contact) it
-    rests.
+    The LP plans the slip phase at ``lp.sddot_max_per_s2`` (8 /s^2 in the default, 2/3 of
+    the comfort limit: a margin for what the linear models do not predict) and ramps the
+    pressure from contact over ``lp.n_contact`` samples. Where the speed sensors show the
+    output jerk well (not period-timed: a tooth wheel smears the jerk at contact), the plan
+    starts instead at ``start_fraction`` of the comfort limit, with N the ramp that spends
+    the same budget (:func:`~ilc.lowlevel.spec.ramp_samples`), and each phase backs off where
+    the measurement says it must: after an engagement near plan (contact within
+    ``sigma_s / 2`` of the prediction, no more than ``varsigma / 2`` of extra slip drop at
+    K1*), a measured jerk above ``jerk_fraction`` of the limit from contact to K1* adds one
+    sample to N, and one from K1* to slip 0.1 lowers the slip-acceleration bound by
+    ``sddot_step``; neither below the LP's own numbers, neither ever forward again (so they
+    cannot chatter). Without a usable measurement the plan is the LP's, as without the guard.
     """
 
+    start_fraction: float = 1.0
     jerk_fraction: float = 0.95
-    n_max: int | None = None
+    sddot_step: float = 0.1
 
     def __post_init__(self) -> None:
-        _need(self, "jerk_fraction", _finite(self.jerk_fraction)
-              and 0.0 < self.jerk_fraction <= 1.0, "in (0, 1]")
-        _need(self, "n_max", self.n_max is None or (isinstance(self.n_max, int)
-              and not isinstance(self.n_max, bool) and self.n_max >= 1),
-              "an integer >= 1 or None")
+        for name in ("start_fraction", "jerk_fraction"):
+            _need(self, name, _finite(getattr(self, name))
+                  and 0.0 < getattr(self, name) <= 1.0, "in (0, 1]")
+        _need(self, "sddot_step", _finite(self.sddot_step) and 0.0 < self.sddot_step < 1.0,
+              "in (0, 1)")
 
 
 _EXTENSIONS = {"valve_dead_zone": ValveDeadZone, "slip_integrator": SlipIntegrator,
                "pressure_poles": PressurePoleLimit, "tail": LockupTail,
                "kiss_floor": KissFloor, "measured_s1": MeasuredS1, "contact": ContactShaping,
                "p1_step": P1StepScaling, "model_dead_band": ModelDeadBand,
-               "settled": SettledBands, "update_gate": UpdateGate, "ramp_guard": RampGuard}
+               "settled": SettledBands, "update_gate": UpdateGate, "jerk_guard": JerkGuard}
 
 
 @dataclass(frozen=True)
@@ -334,7 +337,7 @@ class ControllerConfig:
     p1_0_bar : float
         Initial transition pressure, bar.
     valve_dead_zone, slip_integrator, pressure_poles, tail, kiss_floor, measured_s1, contact,
-    p1_step, model_dead_band, settled, update_gate, ramp_guard
+    p1_step, model_dead_band, settled, update_gate, jerk_guard
         Extension blocks (see their classes); None: off.
     """
 
@@ -358,7 +361,7 @@ class ControllerConfig:
     model_dead_band: ModelDeadBand | None = None
     settled: SettledBands | None = None
     update_gate: UpdateGate | None = None
-    ramp_guard: RampGuard | None = None
+    jerk_guard: JerkGuard | None = None
 
     def __post_init__(self) -> None:
         if self.command_kind not in COMMAND_KINDS:

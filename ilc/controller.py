@@ -24,12 +24,11 @@ from ilc.contact import crossing_time, detect_contact, slip_at
 from ilc.laws import (
     contact_timing_error,
     p1_trust,
-    saturated,
     secant_step_bar,
     update_inverse_gamma,
     update_p1,
 )
-from ilc.lowlevel import LowLevelOptimizer, LowLevelResult, ModelSet
+from ilc.lowlevel import LowLevelOptimizer, LowLevelResult, ModelSet, ramp_samples
 from ilc.model_bank import ModelBank
 from ilc.plausibility import check_measurement
 from ilc.speeds import condition_measurement, output_jerk_rad_s3
@@ -164,7 +163,10 @@ class LearningController:
         self._last_measurement: Measurement | None = None
         self.ramp_samples = int(config.lp.n_contact)
         """N of the next plan: samples of the pressure ramp from contact to K1*
-        (:class:`~ilc.config.RampGuard` lengthens it)."""
+        (:class:`~ilc.config.JerkGuard` lengthens it)."""
+        self.lp_sddot_max_per_s2 = float(config.lp.sddot_max_per_s2)
+        """The LP's slip-acceleration bound of the next plan, 1/s^2 (:class:`~ilc.config.
+        JerkGuard` lowers it)."""
         self._as_planned = False
 
     # -- what the plan is made of ---------------------------------------------------------
@@ -227,10 +229,14 @@ class LearningController:
         return lp.p_ub_bar
 
     def lp_spec(self):
-        """The LP of the next plan: ``config.lp`` with N = :attr:`ramp_samples`."""
+        """The LP of the next plan: ``config.lp`` with N = :attr:`ramp_samples` and the
+        slip-acceleration bound :attr:`lp_sddot_max_per_s2`."""
         lp = self.config.lp
-        return lp if lp.n_contact == self.ramp_samples else lp.replace(
-            n_contact=self.ramp_samples)
+        if lp.n_contact == self.ramp_samples and \
+                lp.sddot_max_per_s2 == self.lp_sddot_max_per_s2:
+            return lp
+        return lp.replace(n_contact=self.ramp_samples,
+                          sddot_max_per_s2=self.lp_sddot_max_per_s2)
 
     # -- the lock-up tail -----------------------------------------------------------------
     def sync_index(self, result: LowLevelResult) -> int | None:
@@ -430,8 +436,10 @@ class LearningController:
         laws = self.config.laws
         db = laws.dead_band if widen == 1.0 else min(laws.dead_band * widen, 0.9)
         timing = contact_timing_error(used.t_start_pred_s, t_start, laws, db)
-        self._as_planned = timing == 0.0 and math.isfinite(s1) and saturated(
-            (laws.s1_target - s1) / laws.varsigma, db) == 0.0
+        # near plan: contact within half the timing law's scale, no more than half its
+        # slip scale of extra torque at K1* (the jerk guard judges only such engagements)
+        self._as_planned = (abs(used.t_start_pred_s - t_start) <= 0.5 * laws.sigma_s
+                            and laws.s1_target - s1 <= 0.5 * laws.varsigma)
         inv_used, p1_used = 1.0 / self.gamma, self.p1_bar
         inv = update_inverse_gamma(inv_used, used.t_start_pred_s, t_start, laws, db)
         floor = self.holding_floor_bar()
@@ -527,8 +535,8 @@ class LearningController:
             if kept is None:  # an engagement as predicted leaves the LP's data as they were
                 self._last_s1 = s1
             self._apply_laws(used, t_start, s1, widen)
-            if self._as_planned and (kept is not None or self.config.model_dead_band is None):
-                self._guard_ramp(used, measurement, t_start)
+            if self._as_planned:  # no more torque than planned: the jerk is the plan's
+                self._guard_jerk(used, measurement, t_start)
         self._update_settled(optimised and kept is not None, before)
         t0 = time.perf_counter()
         if kept is not None:
@@ -543,7 +551,8 @@ class LearningController:
 
     def measured_jerk_ratios(self, measurement: Measurement, k1: int, t_start_s: float
                              ) -> tuple[float, float]:
-        """Largest output jerk the sensors show from contact to K1* and from K1* on, each
+        """Largest output jerk the sensors show from contact to K1* and from K1* until the
+        measured slip falls below 0.1 (the landing and lock-up after it are the tail's), each
         over the comfort limit (``comfort_sddot_max_per_s2`` x the input speed before
         contact); NaN where it cannot be told (no contact, no input speed, NaN samples)."""
         t = np.asarray(measurement.t, dtype=float)
@@ -557,51 +566,57 @@ class LearningController:
         limit = self.config.comfort_sddot_max_per_s2 * speed
         jerk = np.abs(output_jerk_rad_s3(t, measurement.speed_out_rad_s))
         t_switch = k1 * self.sample_time_s
+        t_land = crossing_time(t, measurement.slip, 0.1, after_s=t_switch)
+        if not math.isfinite(t_land):
+            t_land = math.inf
         out = []
-        for sel in ((t >= t_start_s) & (t < t_switch), t >= max(t_switch, t_start_s)):
+        for sel in ((t >= t_start_s) & (t < t_switch),
+                    (t >= max(t_switch, t_start_s)) & (t < t_land)):
             vals = jerk[sel]
             out.append(float(vals.max()) / limit if vals.size and np.isfinite(vals).all()
                        else math.nan)
         return out[0], out[1]
 
-    def _guard_ramp(self, used: LowLevelResult, measurement: Measurement,
+    def _start_guard(self) -> None:
+        """:class:`~ilc.config.JerkGuard` after the feed-forward engagement: where the speeds
+        are not period-timed the plan starts at the jerk budget instead of the LP's margin."""
+        ext = self.config.jerk_guard
+        if ext is None or self.period_timed_speeds:
+            if ext is not None:
+                log.info("jerk guard: period-timed speeds, the jerk at contact cannot be "
+                         "measured; the LP keeps its margin")
+            return
+        lp = self.config.lp
+        a = max(ext.start_fraction * self.config.comfort_sddot_max_per_s2,
+                lp.sddot_max_per_s2)
+        self.lp_sddot_max_per_s2 = a
+        self.ramp_samples = min(ramp_samples(a, self.config.laws.s1_target, lp.sample_time_s),
+                                lp.n_contact)
+        log.info("jerk guard: plans start at %.1f /s^2 with a ramp of N = %d samples",
+                 a, self.ramp_samples)
+
+    def _guard_jerk(self, used: LowLevelResult, measurement: Measurement,
                     t_start: float) -> None:
-        """:class:`~ilc.config.RampGuard` after an optimised engagement that went as planned
-        (contact time and slip at K1* within the dead bands of eqs. 2 and 3, the slip as the
-        model predicted): a measured jerk from contact to K1* above the guard's fraction of
-        the limit lengthens the ramp by one sample, p1 rescaled to keep s1."""
-        ext = self.config.ramp_guard
+        """:class:`~ilc.config.JerkGuard` after an optimised engagement near plan: where the
+        measured jerk of a phase is above the guard's fraction of the limit, that phase backs
+        off one step (the ramp from contact one sample longer; the LP's slip-acceleration
+        bound ``sddot_step`` lower), never beyond the LP's own numbers, never forward."""
+        ext = self.config.jerk_guard
         if ext is None or self.period_timed_speeds:
             return
-        n_max = self.config.lp.k1_min - 1 if ext.n_max is None else ext.n_max
+        lp = self.config.lp
+        r_ramp, r_slip = self.measured_jerk_ratios(measurement, int(used.k1), t_start)
         n = self.ramp_samples
-        if n >= n_max:
-            return
-        r_ramp, _ = self.measured_jerk_ratios(measurement, int(used.k1), t_start)
-        if not (math.isfinite(r_ramp) and r_ramp > ext.jerk_fraction):
-            return
-        self._rescale_p1(used, n, n + 1)
-        self.ramp_samples = n + 1
-        self._p1_secant = None  # the s1(p1) line of another ramp
-        log.info("ramp guard: jerk from contact to K1* %.2f of the limit; N %d -> %d "
-                 "samples, p1 %.3f bar", r_ramp, n, n + 1, self.p1_bar)
-
-    def _rescale_p1(self, used: LowLevelResult, n_old: int, n_new: int) -> None:
-        """p1 for a ramp of ``n_new`` samples that takes the slip as far by K1* as the
-        ramp of ``n_old`` did: the slip falls with the sum of the pressure above the kiss
-        point over the ramp, ``N ((p_c + p1) / 2 - p_kiss)`` (``p_c`` the planned pressure
-        at contact). Unchanged without a kiss point or a planned contact pressure."""
-        kiss = self.kiss_point_bar()
-        k = int(used.k1) - n_old
-        p = used.pressure_bar
-        if not math.isfinite(kiss) or p is None or not 0 <= k < p.size:
-            return
-        p_c = float(p[k])
-        p1 = 2.0 * kiss - p_c + (n_old / n_new) * (p_c + self.p1_bar - 2.0 * kiss)
-        if not math.isfinite(p1):
-            return
-        lo, hi = self.config.laws.p1_bounds_bar
-        self.p1_bar = float(min(np.clip(p1, lo, hi), self.p1_reach_bar()))
+        if n < lp.n_contact and math.isfinite(r_ramp) and r_ramp > ext.jerk_fraction:
+            self.ramp_samples = n + 1
+            self._p1_secant = None  # the s1(p1) line of another ramp
+            log.info("jerk guard: jerk from contact to K1* %.2f of the limit; N %d -> %d "
+                     "samples", r_ramp, n, n + 1)
+        a = self.lp_sddot_max_per_s2
+        if a > lp.sddot_max_per_s2 and math.isfinite(r_slip) and r_slip > ext.jerk_fraction:
+            self.lp_sddot_max_per_s2 = max(a * (1.0 - ext.sddot_step), lp.sddot_max_per_s2)
+            log.info("jerk guard: slip-phase jerk %.2f of the limit; LP slip acceleration "
+                     "%.2f -> %.2f /s^2", r_slip, a, self.lp_sddot_max_per_s2)
 
     def _plausible_contact(self, t_start: float, plan: Plan) -> float:
         """The detected contact time, or NaN where it cannot be true.
@@ -626,8 +641,11 @@ class LearningController:
         return t_start
 
     def initialise(self, plan: Plan, measurement: Measurement) -> LearnReport:
-        """First models from the feed-forward engagement (the same as :meth:`learn`)."""
-        return self.learn(plan, measurement)
+        """First models from the feed-forward engagement (the same as :meth:`learn`); the
+        :class:`~ilc.config.JerkGuard` sets the first plan's budget from what it showed."""
+        report = self.learn(plan, measurement)
+        self._start_guard()
+        return report
 
     def _update_settled(self, kept: bool, before: tuple[float, float]) -> None:
         """Settled: models kept and gamma and p1 moved by less than the settled step."""
@@ -678,6 +696,7 @@ class LearningController:
             else self.last_feasible.to_dict(),
             "k1_previous": self.optimizer._k1_previous,
             "ramp_samples": self.ramp_samples,
+            "lp_sddot_max_per_s2": self.lp_sddot_max_per_s2,
         }
 
     @classmethod
@@ -713,6 +732,8 @@ class LearningController:
             k1 = state["k1_previous"]
             ctl.optimizer._k1_previous = None if k1 is None else int(k1)
             ctl.ramp_samples = int(state.get("ramp_samples", ctl.config.lp.n_contact))
+            ctl.lp_sddot_max_per_s2 = float(state.get("lp_sddot_max_per_s2",
+                                                      ctl.config.lp.sddot_max_per_s2))
         except (KeyError, TypeError, IndexError) as exc:
             raise ValueError(f"incomplete learning-controller state: {exc!r}") from None
         if not (math.isfinite(ctl.gamma) and ctl.gamma > 0 and math.isfinite(ctl.p1_bar)):
