@@ -284,10 +284,12 @@ class JerkGuard:
     the same budget (:func:`~ilc.lowlevel.spec.ramp_samples`), and each phase backs off where
     the measurement says it must: after an engagement near plan (contact within
     ``sigma_s / 2`` of the prediction, no more than ``varsigma / 2`` of extra slip drop at
-    K1*), a measured jerk above ``jerk_fraction`` of the limit from contact to K1* adds one
-    sample to N, and one from K1* to slip 0.1 lowers the slip-acceleration bound by
-    ``sddot_step``; neither below the LP's own numbers, neither ever forward again (so they
-    cannot chatter). Without a usable measurement the plan is the LP's, as without the guard.
+    K1*), a measured jerk ``r`` (over the limit) above ``jerk_fraction`` from contact to K1*
+    lengthens N to the ramp that would have given 0.9 (the ramp's jerk falls with 1/N^2:
+    ``ceil(N sqrt(r / 0.9))``, at least one sample), and one from K1* to slip 0.1 lowers the
+    slip-acceleration bound to ``0.9 / r`` of itself (at least by ``sddot_step``); neither
+    below the LP's own numbers, neither ever forward again (so they cannot chatter). Without
+    a usable measurement the plan is the LP's, as without the guard.
     """
 
     start_fraction: float = 1.0

@@ -599,8 +599,9 @@ class LearningController:
                     t_start: float) -> None:
         """:class:`~ilc.config.JerkGuard` after an optimised engagement near plan: where the
         measured jerk of a phase is above the guard's fraction of the limit, that phase backs
-        off one step (the ramp from contact one sample longer; the LP's slip-acceleration
-        bound ``sddot_step`` lower), never beyond the LP's own numbers, never forward."""
+        off to where it would have been at 0.9 of the limit (the ramp from contact longer,
+        the LP's slip-acceleration bound lower), never beyond the LP's own numbers, never
+        forward."""
         ext = self.config.jerk_guard
         if ext is None or self.period_timed_speeds:
             return
@@ -608,13 +609,17 @@ class LearningController:
         r_ramp, r_slip = self.measured_jerk_ratios(measurement, int(used.k1), t_start)
         n = self.ramp_samples
         if n < lp.n_contact and math.isfinite(r_ramp) and r_ramp > ext.jerk_fraction:
-            self.ramp_samples = n + 1
+            # the ramp's jerk falls with 1/N^2: the N that brings it to 0.9 of the limit
+            self.ramp_samples = min(max(int(math.ceil(n * math.sqrt(r_ramp / 0.9))), n + 1),
+                                    lp.n_contact)
             self._p1_secant = None  # the s1(p1) line of another ramp
             log.info("jerk guard: jerk from contact to K1* %.2f of the limit; N %d -> %d "
-                     "samples", r_ramp, n, n + 1)
+                     "samples", r_ramp, n, self.ramp_samples)
         a = self.lp_sddot_max_per_s2
         if a > lp.sddot_max_per_s2 and math.isfinite(r_slip) and r_slip > ext.jerk_fraction:
-            self.lp_sddot_max_per_s2 = max(a * (1.0 - ext.sddot_step), lp.sddot_max_per_s2)
+            # the slip-phase jerk scales with the bound: the one that brings it to 0.9
+            self.lp_sddot_max_per_s2 = max(min(a * 0.9 / r_slip, a * (1.0 - ext.sddot_step)),
+                                           lp.sddot_max_per_s2)
             log.info("jerk guard: slip-phase jerk %.2f of the limit; LP slip acceleration "
                      "%.2f -> %.2f /s^2", r_slip, a, self.lp_sddot_max_per_s2)
 

@@ -88,15 +88,28 @@ def test_guard_starts_at_the_budget_only_where_the_jerk_can_be_measured():
 def test_guard_backs_each_phase_off_never_forward_never_past_the_lp():
     ctl = _guarded()
     ctl._start_guard()
-    hard_ramp = _measurement(0.2, 660.0, 0.13)  # 1.1 x the limit from contact to K1*
+    hard_ramp = _measurement(0.2, 660.0, 0.13)  # ~1.1 x the limit from contact to K1*
+    r_ramp, _ = ctl.measured_jerk_ratios(hard_ramp, 36, 0.2)
+    assert 1.05 < r_ramp < 1.2
     ctl._guard_jerk(_used(36), hard_ramp, t_start=0.2)
-    assert ctl.ramp_samples == 14 and ctl.lp_sddot_max_per_s2 == 12.0
+    # the ramp's jerk falls with 1/N^2: the N that would have given 0.9 of the limit
+    assert ctl.ramp_samples == math.ceil(13 * math.sqrt(r_ramp / 0.9)) == 15
+    assert ctl.lp_sddot_max_per_s2 == 12.0
     hard_slip = _measurement(0.2, 300.0, 0.1, t_switch_s=0.45, slip_jerk_rad_s3=-660.0)
+    _, r_slip = ctl.measured_jerk_ratios(hard_slip, 36, 0.2)
     ctl._guard_jerk(_used(36), hard_slip, t_start=0.2)
-    assert ctl.ramp_samples == 14 and ctl.lp_sddot_max_per_s2 == pytest.approx(10.8)
+    assert ctl.ramp_samples == 15
+    assert ctl.lp_sddot_max_per_s2 == pytest.approx(12.0 * 0.9 / r_slip)
+    assert ctl.lp_sddot_max_per_s2 < 10.8
+    a = ctl.lp_sddot_max_per_s2
     soft = _measurement(0.2, 300.0, 0.1, t_switch_s=0.45, slip_jerk_rad_s3=-300.0)
     ctl._guard_jerk(_used(36), soft, t_start=0.2)  # room in both: nothing goes forward
-    assert ctl.ramp_samples == 14 and ctl.lp_sddot_max_per_s2 == pytest.approx(10.8)
+    assert ctl.ramp_samples == 15 and ctl.lp_sddot_max_per_s2 == a
+    barely = _measurement(0.2, 300.0, 0.1, t_switch_s=0.45, slip_jerk_rad_s3=-550.0)
+    _, r = ctl.measured_jerk_ratios(barely, 36, 0.2)
+    assert 0.95 < r < 1.0  # just over the guard's fraction: the step is at least 10 %
+    ctl._guard_jerk(_used(36), barely, t_start=0.2)
+    assert ctl.lp_sddot_max_per_s2 == pytest.approx(max(0.9 * a, 8.0))
     for _ in range(20):
         ctl._guard_jerk(_used(40), hard_ramp, t_start=0.2)
         ctl._guard_jerk(_used(40), hard_slip, t_start=0.2)
