@@ -190,8 +190,11 @@ class ModelBank:
         if not n_past <= switch < n - 5:
             return {"all": f"refused: switch index {switch} outside the record"}
         # the segments end at lock-up: a stuck clutch is outside the slip model
-        seg = split_engagement(u, p, s, switch_index=switch, nb=est.nb, nf=est.nf, nk=est.nk,
-                               lockup_margin=0)
+        try:
+            seg = split_engagement(u, p, s, switch_index=switch, nb=est.nb, nf=est.nf,
+                                   nk=est.nk, lockup_margin=0)
+        except ValueError as exc:  # e.g. a slip locked within two samples of the switch
+            return {"all": f"refused: no slip phase to learn from ({exc})"}
         out = {}
         for name, estimator in zip(PHASES, self.estimators(), strict=True):
             sg = getattr(seg, name)

@@ -128,3 +128,23 @@ def test_the_update_gate_refuses_a_model_that_explains_nothing(initialised, capl
     # a clean batch passes the gate
     out = bank.update(u, p, s, plan.used.k1)
     assert out["slip"].startswith(("accepted", "kept"))
+
+
+def test_a_slip_locked_at_the_switch_is_refused_not_raised(initialised):
+    """A slip that is at lock-up within two samples of the switch leaves no slip phase to fit
+    (found on a random plant with a short ramp): the bank refuses the batch and keeps its
+    models instead of raising from the segmenter."""
+    from ilc.controller import model_data
+
+    ctl, bench = initialised
+    plan = ctl.plan()
+    e = bench.engage(plan.command, 0.01, kind="pressure")
+    u, p, s = model_data(e.measurement, plan.command, ctl.sample_time_s)
+    k1 = plan.used.k1
+    locked = s.copy()
+    locked[k1 + 1:] = 0.0  # synchronised one sample after the switch
+    bank = ctl.bank
+    before = (bank.filling_pressure.model, bank.slip_pressure.model, bank.slip.model)
+    out = bank.update(u, p, locked, k1)
+    assert out["all"].startswith("refused: no slip phase")
+    assert (bank.filling_pressure.model, bank.slip_pressure.model, bank.slip.model) == before
