@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from ilc.laws import LearningLaws, P1StepScaling
+from ilc.laws import LearningLaws, P1StepScaling, SignChangeDecay
 from ilc.lowlevel.spec import LPSpec, SolverOptions
 from ilc.lowlevel.spec import _check as _need
 from ilc.lowlevel.spec import _number as _finite
@@ -308,7 +308,8 @@ _EXTENSIONS = {"valve_dead_zone": ValveDeadZone, "slip_integrator": SlipIntegrat
                "pressure_poles": PressurePoleLimit, "tail": LockupTail,
                "kiss_floor": KissFloor, "measured_s1": MeasuredS1, "contact": ContactShaping,
                "p1_step": P1StepScaling, "model_dead_band": ModelDeadBand,
-               "settled": SettledBands, "update_gate": UpdateGate, "jerk_guard": JerkGuard}
+               "settled": SettledBands, "update_gate": UpdateGate, "jerk_guard": JerkGuard,
+               "gamma_decay": SignChangeDecay}
 
 
 @dataclass(frozen=True)
@@ -339,7 +340,7 @@ class ControllerConfig:
     p1_0_bar : float
         Initial transition pressure, bar.
     valve_dead_zone, slip_integrator, pressure_poles, tail, kiss_floor, measured_s1, contact,
-    p1_step, model_dead_band, settled, update_gate, jerk_guard
+    p1_step, model_dead_band, settled, update_gate, jerk_guard, gamma_decay
         Extension blocks (see their classes); None: off.
     """
 
@@ -364,6 +365,7 @@ class ControllerConfig:
     settled: SettledBands | None = None
     update_gate: UpdateGate | None = None
     jerk_guard: JerkGuard | None = None
+    gamma_decay: SignChangeDecay | None = None
 
     def __post_init__(self) -> None:
         if self.command_kind not in COMMAND_KINDS:

@@ -168,6 +168,8 @@ class LearningController:
         """The LP's slip-acceleration bound of the next plan, 1/s^2 (:class:`~ilc.config.
         JerkGuard` lowers it)."""
         self._as_planned = False
+        self._gamma_signs = (0, 0)
+        """(sign of the last non-zero C of eq. 2, sign changes so far)."""
 
     # -- what the plan is made of ---------------------------------------------------------
     @property
@@ -441,7 +443,8 @@ class LearningController:
         self._as_planned = (abs(used.t_start_pred_s - t_start) <= 0.5 * laws.sigma_s
                             and laws.s1_target - s1 <= 0.5 * laws.varsigma)
         inv_used, p1_used = 1.0 / self.gamma, self.p1_bar
-        inv = update_inverse_gamma(inv_used, used.t_start_pred_s, t_start, laws, db)
+        inv = update_inverse_gamma(inv_used, used.t_start_pred_s, t_start, laws, db,
+                                   step_scale=self._gamma_step_scale(timing))
         floor = self.holding_floor_bar()
         if math.isfinite(floor) and inv < floor:
             log.info("1/gamma %.3f bar below the kiss-point floor %.3f bar: clipped", inv, floor)
@@ -462,6 +465,20 @@ class LearningController:
             self._p1_secant = (p1_used, s1, inv_used)
         self.p1_bar = min(p1, self.p1_reach_bar())
         self._track_laws(math.isfinite(timing), p1_ok)
+
+    def _gamma_step_scale(self, timing: float) -> float:
+        """Factor on the step of eq. (2) (:class:`~ilc.laws.SignChangeDecay`): ``1 / (1 +
+        n)`` after ``n`` sign changes of C, ``n`` reset by a saturated C; 1 without it."""
+        if self.config.gamma_decay is None or not math.isfinite(timing) or timing == 0.0:
+            return 1.0
+        sign = 1 if timing > 0 else -1
+        last, n = self._gamma_signs
+        if abs(timing) >= 1.0:
+            n = 0
+        elif last and sign != last:
+            n += 1
+        self._gamma_signs = (sign, n)
+        return 1.0 / (1.0 + n)
 
     INACTIVE_WARNING = 3
     """Optimised engagements in a row without an input to a law before it is warned about."""
@@ -702,6 +719,7 @@ class LearningController:
             "k1_previous": self.optimizer._k1_previous,
             "ramp_samples": self.ramp_samples,
             "lp_sddot_max_per_s2": self.lp_sddot_max_per_s2,
+            "gamma_signs": list(self._gamma_signs),
         }
 
     @classmethod
@@ -739,6 +757,8 @@ class LearningController:
             ctl.ramp_samples = int(state.get("ramp_samples", ctl.config.lp.n_contact))
             ctl.lp_sddot_max_per_s2 = float(state.get("lp_sddot_max_per_s2",
                                                       ctl.config.lp.sddot_max_per_s2))
+            gs = state.get("gamma_signs", [0, 0])
+            ctl._gamma_signs = (int(gs[0]), int(gs[1]))
         except (KeyError, TypeError, IndexError) as exc:
             raise ValueError(f"incomplete learning-controller state: {exc!r}") from None
         if not (math.isfinite(ctl.gamma) and ctl.gamma > 0 and math.isfinite(ctl.p1_bar)):

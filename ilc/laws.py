@@ -146,6 +146,20 @@ class P1StepScaling:
                              f">= 0, got {self.reference_sensitivity_per_bar!r}")
 
 
+@dataclass(frozen=True)
+class SignChangeDecay:
+    """Extension of eq. (2): the step shrinks each time the contact-time error changes sign.
+
+    Kesten's rule for a learning law fed by a noisy measurement: after ``n`` sign changes of
+    the error (engagement to engagement) the step of eq. (2) is ``1 / (1 + n)`` of the
+    paper's, so a contact that the detector reads late, then early, then late (a soft
+    contact read through encoder noise jitters by +-20 ms on some plants, more than the
+    law's 9 ms dead band) makes 1/gamma settle between the readings instead of stepping
+    back and forth for good. An error that saturates C (a real change: a new oil
+    temperature, another plant) resets ``n``, so the law re-learns at full speed.
+    """
+
+
 def contact_timing_error(t_start_pred_s: float, t_start_s: float, laws: LearningLaws,
                          dead_band: float | None = None) -> float:
     """C of the contact-time error of eq. (2) (NaN if the contact was not detected).
@@ -159,7 +173,8 @@ def contact_timing_error(t_start_pred_s: float, t_start_s: float, laws: Learning
 
 
 def update_inverse_gamma(inverse_gamma: float, t_start_pred_s: float, t_start_s: float,
-                         laws: LearningLaws, dead_band: float | None = None) -> float:
+                         laws: LearningLaws, dead_band: float | None = None,
+                         step_scale: float = 1.0) -> float:
     """Eq. (2): the next 1/gamma from the predicted and the measured contact time.
 
     Parameters
@@ -171,6 +186,8 @@ def update_inverse_gamma(inverse_gamma: float, t_start_pred_s: float, t_start_s:
     laws : LearningLaws
     dead_band : float, optional
         Overrides ``laws.dead_band``.
+    step_scale : float
+        Factor on the step, in (0, 1] (:class:`SignChangeDecay`; 1: the paper's law).
 
     Returns
     -------
@@ -182,7 +199,7 @@ def update_inverse_gamma(inverse_gamma: float, t_start_pred_s: float, t_start_s:
     if not math.isfinite(c):
         return inverse_gamma
     lo, hi = laws.inverse_gamma_bounds
-    return float(np.clip(inverse_gamma + laws.rho * c, lo, hi))
+    return float(np.clip(inverse_gamma + laws.rho * c * step_scale, lo, hi))
 
 
 def p1_trust(timing: float, scaling: P1StepScaling | None) -> float:

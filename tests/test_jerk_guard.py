@@ -148,3 +148,26 @@ def test_presets_have_no_guard():
         ctl = LearningController(cfg)
         ctl._start_guard()
         assert ctl.lp_spec() is cfg.lp
+
+
+def test_sign_change_decay_is_kestens_rule():
+    from ilc.laws import SignChangeDecay, update_inverse_gamma
+
+    ctl = LearningController(presets.default().replace(gamma_decay=SignChangeDecay()))
+    # C of eq. (2) late, early, late, early: the step shrinks as 1 / (1 + sign changes)
+    assert [ctl._gamma_step_scale(c) for c in (0.3, -0.2, 0.4, -0.1)] == [
+        1.0, 0.5, pytest.approx(1 / 3), 0.25]
+    assert ctl._gamma_step_scale(0.0) == 1.0  # within the dead band: no step, no count
+    assert ctl._gamma_step_scale(math.nan) == 1.0
+    assert ctl._gamma_step_scale(0.2) == pytest.approx(1 / 5)  # a sign change after the nan
+    assert ctl._gamma_step_scale(-1.0) == 1.0  # saturated: a real change, full speed again
+    assert ctl._gamma_step_scale(-0.3) == 1.0
+    again = LearningController.from_state_dict(ctl.state_dict())
+    assert again._gamma_signs == ctl._gamma_signs == (-1, 0)
+    # the scale multiplies the step of eq. (2)
+    laws = ctl.config.laws
+    full = update_inverse_gamma(5.0, 0.20, 0.23, laws)  # the contact came 30 ms late
+    half = update_inverse_gamma(5.0, 0.20, 0.23, laws, step_scale=0.5)
+    assert full > 5.0 and half - 5.0 == pytest.approx(0.5 * (full - 5.0))
+    plain = LearningController(presets.default())
+    assert [plain._gamma_step_scale(c) for c in (0.3, -0.3, 0.3)] == [1.0, 1.0, 1.0]
