@@ -208,3 +208,80 @@ def test_the_check_uses_the_instance_rows_not_the_solver(exact):
     viol = np.maximum(np.maximum(inst.row_lower - ax, ax - inst.row_upper), 0.0)
     np.testing.assert_allclose(viol, want, atol=1e-7)
     assert inst.max_violation(bad.x) == pytest.approx(np.max(want), rel=1e-4)
+
+
+# -------------------------------------------------------------------------------------------
+# Farkas certificates: a ray that proves infeasibility, reused on the next engagement
+# -------------------------------------------------------------------------------------------
+def _instance(k1: int, p1_bar: float = REFERENCE_P1_BAR):
+    spec = reference_spec()
+    data = make_lp_data(spec, reference_models(), REFERENCE_GAMMA, p1_bar)
+    return LPStructure.build(k1, spec, data.orders).instance(data)
+
+
+def _ray(inst) -> np.ndarray:
+    import highspy
+
+    h = highspy.Highs()
+    h.setOptionValue("output_flag", False)
+    h.setOptionValue("presolve", "off")
+    from ilc.lowlevel.backend_highs import _pass
+
+    _pass(inst, h)
+    h.run()
+    assert h.getModelStatus().name == "kInfeasible"
+    _, has, ray = h.getDualRay()
+    assert has
+    return np.asarray(ray)
+
+
+def test_a_farkas_ray_proves_its_lp_and_a_nearby_one_infeasible():
+    opt = LowLevelOptimizer(reference_spec())
+    res = opt.solve(reference_models(), REFERENCE_GAMMA, REFERENCE_P1_BAR)
+    k_bad = res.k1 - 1  # K1* - 1 is infeasible by the definition of K1*
+    inst = _instance(k_bad)
+    ray = _ray(inst)
+    assert inst.proves_infeasible(ray)
+    # the next engagement's LP: p1 moved by 0.05 bar, the same ray still proves it
+    assert _instance(k_bad, REFERENCE_P1_BAR + 0.05).proves_infeasible(ray)
+    # it proves nothing about a feasible LP, nor does a wrong-sized or non-finite ray
+    feasible = _instance(res.k1)
+    assert not feasible.proves_infeasible(ray[:feasible.structure.n_row]
+                                          if ray.size >= feasible.structure.n_row
+                                          else np.resize(ray, feasible.structure.n_row))
+    assert not inst.proves_infeasible(ray[:-1])
+    bad = ray.copy()
+    bad[0] = np.nan
+    assert not inst.proves_infeasible(bad)
+    assert not inst.proves_infeasible(np.zeros_like(ray))
+
+
+def test_the_warm_backend_answers_from_the_certificate_as_the_solver_would(monkeypatch):
+    """Infeasible K1* - 1 re-proved by the certificate: the same K1* and optimum as a cold
+    HiGHS search, engagement after engagement (the answers never come from the ray)."""
+    from ilc.lowlevel.lp import LPInstance
+
+    proved = []
+    original = LPInstance.proves_infeasible
+
+    def counting(self, ray, rel_tol=1e-6):
+        ok = original(self, ray, rel_tol)
+        proved.append(ok)
+        return ok
+
+    monkeypatch.setattr(LPInstance, "proves_infeasible", counting)
+    warm = LowLevelOptimizer(reference_spec())
+    cold = LowLevelOptimizer(reference_spec(), SolverOptions(path="direct"))
+    # a settled campaign: models kept, p1 and gamma moving by a little (the certificate is
+    # for these; after a model update it often fails and the probe answers, as before)
+    rng = np.random.default_rng(3)
+    for _ in range(10):
+        models = reference_models()
+        gamma = REFERENCE_GAMMA * (1 + 0.002 * rng.standard_normal())
+        p1 = REFERENCE_P1_BAR + 0.02 * rng.standard_normal()
+        a = warm.solve(models, gamma, p1)
+        b = cold.solve(models, gamma, p1)
+        assert a.k1 == b.k1 and a.status == b.status
+        if a.status == OPTIMAL:
+            assert a.objective == pytest.approx(b.objective, rel=1e-7, abs=1e-9)
+    assert sum(proved) >= 3  # settled engagements re-prove K1* - 1 by the certificate

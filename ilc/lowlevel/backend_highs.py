@@ -93,6 +93,16 @@ def _outcome(h, t0: float) -> LPOutcome:
     return out
 
 
+def _dual_ray(h, n_row: int) -> np.ndarray | None:
+    """The Farkas certificate HiGHS holds after an infeasible simplex solve (None: none)."""
+    try:
+        status, has_ray, ray = h.getDualRay()
+    except Exception:  # noqa: BLE001 - an older highspy without the array return
+        return None
+    ray = np.asarray(ray, dtype=float) if has_ray else None
+    return ray if ray is not None and ray.shape == (n_row,) else None
+
+
 def _run(inst: LPInstance, h, t0: float) -> LPOutcome:
     try:
         h.run()
@@ -110,7 +120,9 @@ class _Slot:
     structure would start cold (~500 dual simplex iterations); the *probe* (a second model
     with presolve off, whose basis stays valid) re-proves infeasibility from its last basis
     in a few iterations instead. ``replay``: the last LP the probe answered for the model,
-    run on it before it solves again (see :meth:`HighsBackend.solve`).
+    run on it before it solves again (see :meth:`HighsBackend.solve`). ``ray``: the probe's
+    last Farkas certificate (row multipliers), tried first on the next LP of the structure
+    (:meth:`~ilc.lowlevel.lp.LPInstance.proves_infeasible`).
     """
 
     highs: object
@@ -119,6 +131,7 @@ class _Slot:
     probe: object | None = None
     probe_basis: object | None = None
     replay: LPInstance | None = None
+    ray: np.ndarray | None = None
 
 
 class HighsBackend:
@@ -167,6 +180,10 @@ class HighsBackend:
             _options(slot.highs, self.time_limit_s, presolve=True)
             self._slots[key] = slot
         if slot.infeasible and slot.basis is None:
+            if slot.ray is not None and inst.proves_infeasible(slot.ray):
+                slot.replay = inst  # as after the probe: the structure's model replays it
+                return LPOutcome(INFEASIBLE, time_s=time.perf_counter() - t0, iterations=0,
+                                 message="infeasible: the last Farkas certificate holds")
             out = self._probe(slot, inst, t0)
             if out is not None:
                 return out
@@ -221,7 +238,9 @@ class HighsBackend:
         basis = h.getBasis()
         slot.probe_basis = basis if basis.valid and out.status == INFEASIBLE else None
         if out.status != INFEASIBLE:
+            slot.ray = None
             return None
+        slot.ray = _dual_ray(h, inst.structure.n_row)
         slot.basis = None  # as the structure's own model leaves it after an infeasible LP
         slot.replay = inst
         out.time_s = time.perf_counter() - t0

@@ -111,6 +111,7 @@ class LPStructure:
     """Pressure columns ``[lo, hi)`` of the approach before contact (pressure-driven piston)."""
     _integrality: np.ndarray | None = field(default=None, repr=False)
     _entry_cols: np.ndarray | None = field(default=None, repr=False)
+    _free_pivots: list[tuple[int, int, int]] | None = field(default=None, repr=False)
 
     @property
     def k2(self) -> int:
@@ -143,6 +144,23 @@ class LPStructure:
         if self._entry_cols is None:
             self._entry_cols = np.repeat(np.arange(self.n_col), np.diff(self.indptr))
         return self._entry_cols
+
+    @property
+    def free_pivots(self) -> list[tuple[int, int, int]]:
+        """``(column, row, entry)`` for each free column that has a row holding it alone
+        (:meth:`LPInstance.proves_infeasible` cancels its multiple through that row)."""
+        if self._free_pivots is None:
+            row_nnz = np.bincount(self.indices, minlength=self.n_row)
+            free = np.flatnonzero(~np.isfinite(self.col_lower) & ~np.isfinite(self.col_upper))
+            piv = []
+            for j in free:
+                for e in range(int(self.indptr[j]), int(self.indptr[j + 1])):
+                    r = int(self.indices[e])
+                    if row_nnz[r] == 1:
+                        piv.append((int(j), r, e))
+                        break
+            self._free_pivots = piv
+        return self._free_pivots
 
     @property
     def integrality(self) -> np.ndarray:
@@ -444,6 +462,50 @@ class LPInstance:
     def objective(self, x: np.ndarray) -> float:
         """The cost (1a) of the point ``x``."""
         return float(self.structure.cost @ x)
+
+    def proves_infeasible(self, ray: np.ndarray, rel_tol: float = 1e-6) -> bool:
+        """Whether the row multipliers ``ray`` (or their negative) certify that this LP has
+        no solution (Farkas' lemma).
+
+        For every x within the column bounds, ``ray' A x`` is at most ``sup = sum_j (c_j >
+        0 ? c_j ub_j : c_j lb_j)`` with ``c = A' ray``; every row value within the row
+        bounds gives ``ray' r`` at least ``inf = sum_i (ray_i > 0 ? ray_i lo_i : ray_i
+        up_i)``. If ``sup < inf`` no x meets both: the LP is infeasible, whatever solver
+        would say. The gap must exceed ``rel_tol`` of the terms' size (a borderline LP a
+        solver might call feasible within its tolerance is not called infeasible here);
+        an infinite bound where its multiplier is not negligible proves nothing. A ray
+        from an earlier LP of the same structure often still proves the next one
+        infeasible, at the cost of one product with ``A``.
+        """
+        st = self.structure
+        y0 = np.asarray(ray, dtype=float)
+        if y0.shape != (st.n_row,) or not np.all(np.isfinite(y0)):
+            return False
+        for y in (y0.copy(), -y0):
+            c = np.bincount(st.entry_cols, weights=self.values * y[st.indices],
+                            minlength=st.n_col)
+            # a free column (the pressures before the model's delay, fixed by the past
+            # through a row of their own) whose multiple moved with the data: take it out
+            # through that row, which holds nothing else
+            for j, r, e in st.free_pivots:
+                y[r] -= c[j] / self.values[e]
+                c[j] = 0.0
+            scale = max(float(np.max(np.abs(c), initial=0.0)),
+                        float(np.max(np.abs(y), initial=0.0)), 1e-300)
+            c = np.where(np.abs(c) <= 1e-12 * scale, 0.0, c)
+            yy = np.where(np.abs(y) <= 1e-12 * scale, 0.0, y)
+            with np.errstate(invalid="ignore"):
+                col = np.where(c > 0, c * self.col_upper, np.where(c < 0, c * self.col_lower,
+                                                                    0.0))
+                row = np.where(yy > 0, yy * self.row_lower,
+                               np.where(yy < 0, yy * self.row_upper, 0.0))
+            if not (np.all(np.isfinite(col)) and np.all(np.isfinite(row))):
+                continue
+            sup, inf = float(col.sum()), float(row.sum())
+            size = float(np.abs(col).sum() + np.abs(row).sum())
+            if inf - sup > rel_tol * max(size, 1.0):
+                return True
+        return False
 
 
 @dataclass
