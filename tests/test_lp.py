@@ -285,3 +285,40 @@ def test_the_warm_backend_answers_from_the_certificate_as_the_solver_would(monke
         if a.status == OPTIMAL:
             assert a.objective == pytest.approx(b.objective, rel=1e-7, abs=1e-9)
     assert sum(proved) >= 3  # settled engagements re-prove K1* - 1 by the certificate
+
+
+def test_map_from_aligns_the_fill_at_zero_and_the_rest_at_the_switch():
+    spec = reference_spec()
+    orders = ((3, 3, 1),) * 3
+    old, new = LPStructure.build(40, spec, orders), LPStructure.build(41, spec, orders)
+    col, row = new.map_from(old)
+    on, oo, n = new.offsets, old.offsets, spec.n_contact
+    assert col[on["u"] + 0] == oo["u"] + 0  # the fill starts together
+    assert col[on["u"] + 41 - n] == oo["u"] + 40 - n  # the contact sample
+    assert col[on["p"] + 41] == oo["p"] + 40  # p1 at the switch
+    assert list(col[on["s"]:on["s"] + spec.k2_star]) == list(oo["s"] + np.arange(spec.k2_star))
+    assert col[on["z"] + 41 - n] == oo["z"] + 40 - n  # the arrival z_final
+    lo, hi = new.blocks["SDD"]
+    olo, _ = old.blocks["SDD"]
+    assert list(row[lo:hi]) == list(olo + np.arange(hi - lo))
+    # every column and row has a counterpart (the extra fill sample repeats the last one)
+    assert (col >= 0).all() and (row >= 0).all()
+    with pytest.raises(ValueError, match="same LP"):
+        new.map_from(LPStructure.build(40, spec.replace(n_contact=15), orders))
+
+
+def test_a_new_k1_starts_from_its_neighbours_basis():
+    """The first LP of a structure, warm from the nearest solved K1: the optimum of a cold
+    solve in a small fraction of its simplex iterations."""
+    spec = reference_spec()
+    data = make_lp_data(spec, reference_models(), REFERENCE_GAMMA, REFERENCE_P1_BAR)
+    backend = HighsBackend(warm=True)
+    first = backend.solve(LPStructure.build(40, spec, data.orders).instance(data))
+    assert first.status == OPTIMAL and first.iterations > 200  # nothing to start from
+    inst = LPStructure.build(38, spec, data.orders).instance(data)
+    warm = backend.solve(inst)
+    cold = HighsBackend(warm=False).solve(inst)
+    assert warm.status == cold.status == OPTIMAL
+    assert warm.objective == pytest.approx(cold.objective, rel=1e-8)
+    assert inst.max_violation(warm.x) <= 1e-6
+    assert warm.iterations < cold.iterations / 5

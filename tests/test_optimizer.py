@@ -462,17 +462,18 @@ def test_search_from_previous_k1_gives_the_bisection_answer(ref_models):
     default = LowLevelOptimizer(reference_spec())  # search="from_previous", warm HiGHS
     bisect = LowLevelOptimizer(reference_spec(), SolverOptions(search="bisection"))
     assert default.options.search == "from_previous"
-    n_lps, k1s = [], []
+    n_lps, k1s, b_lps = [], [], []
     for gamma in (REFERENCE_GAMMA, REFERENCE_GAMMA, 1.5, 5.0, 1.2, REFERENCE_GAMMA):
         d = default.solve(ref_models, gamma, REFERENCE_P1_BAR)
         b = bisect.solve(ref_models, gamma, REFERENCE_P1_BAR)
+        b_lps.append(b.n_lps)
         assert d.ok and b.ok
         assert d.k1 == b.k1
         assert d.objective == pytest.approx(b.objective, rel=1e-7)
         n_lps.append(d.n_lps)
         k1s.append(d.k1)
     assert len(set(k1s)) >= 3  # K1* really moved
-    assert n_lps[0] == bisect.solve(ref_models, REFERENCE_GAMMA, REFERENCE_P1_BAR).n_lps
+    assert n_lps[0] == b_lps[0]  # no previous K1*: the same bisection (both fresh)
     assert n_lps[1] == 2  # K1* unchanged: K1* feasible, K1* - 1 infeasible
     # a hint outside the bracket, and a bracket with no feasible K1
     k1_ref = bisect.solve(ref_models, REFERENCE_GAMMA, REFERENCE_P1_BAR).k1

@@ -3,11 +3,14 @@
 :class:`HighsBackend` keeps one persistent HiGHS model per LP structure (one per K1) and
 re-solves it from the basis it ended with last time (``warm=True``): between engagements the
 models, p1 and gamma change a little, so the dual simplex restarts close to the answer and
-HiGHS skips presolve. A structure that was infeasible last time (K1* - 1 of the search, in
-every engagement once K1* has settled) is first re-proved infeasible by a presolve-free
-probe from its own last basis (HiGHS keeps no basis after an infeasible solve with presolve
-on); feasible answers always come from the structure's own model, as before. ``warm=False``
-solves every LP from scratch (presolve on, dual simplex), the floor of the comparison.
+HiGHS skips presolve. The first solve of a structure starts from the basis of the nearest K1
+already solved, mapped sample by sample (an alien basis HiGHS completes: a few iterations
+instead of ~600 from scratch). A structure that was infeasible last time (K1* - 1 of the
+search, in every engagement once K1* has settled) is first tried against its last Farkas
+certificate (one product with A), then re-proved by a presolve-free probe from its own
+last basis (HiGHS keeps no basis after an infeasible solve with presolve on); feasible
+answers always come from the structure's own model. ``warm=False`` solves every LP from
+scratch (presolve on, dual simplex), the floor of the comparison.
 """
 
 from __future__ import annotations
@@ -123,15 +126,24 @@ class _Slot:
     run on it before it solves again (see :meth:`HighsBackend.solve`). ``ray``: the probe's
     last Farkas certificate (row multipliers), tried first on the next LP of the structure
     (:meth:`~ilc.lowlevel.lp.LPInstance.proves_infeasible`).
+    ``solved``: the structure's model has run at least once (before that, its first solve
+    starts from the basis of the nearest solved K1, mapped by
+    :meth:`~ilc.lowlevel.lp.LPStructure.map_from`). ``tainted``: the model's basis
+    descends from such a start; its feasibility answers are facts, but a degenerate LP may
+    end on another optimal vertex than a cold start would, so the command of K1* is taken
+    from an untainted model (:meth:`HighsBackend.is_tainted`, :meth:`HighsBackend.solve_fresh`).
     """
 
     highs: object
+    structure: object = None
     basis: object | None = None
     infeasible: bool = False
     probe: object | None = None
     probe_basis: object | None = None
     replay: LPInstance | None = None
     ray: np.ndarray | None = None
+    solved: bool = False
+    tainted: bool = False
 
 
 class HighsBackend:
@@ -176,14 +188,15 @@ class HighsBackend:
         key = id(inst.structure)
         slot = self._slots.get(key)
         if slot is None:
-            slot = _Slot(new_highs())
+            slot = _Slot(new_highs(), structure=inst.structure)
             _options(slot.highs, self.time_limit_s, presolve=True)
             self._slots[key] = slot
-        if slot.infeasible and slot.basis is None:
-            if slot.ray is not None and inst.proves_infeasible(slot.ray):
+        if slot.infeasible and slot.ray is not None and inst.proves_infeasible(slot.ray):
+            if slot.basis is None:
                 slot.replay = inst  # as after the probe: the structure's model replays it
-                return LPOutcome(INFEASIBLE, time_s=time.perf_counter() - t0, iterations=0,
-                                 message="infeasible: the last Farkas certificate holds")
+            return LPOutcome(INFEASIBLE, time_s=time.perf_counter() - t0, iterations=0,
+                             message="infeasible: the last Farkas certificate holds")
+        if slot.infeasible and slot.basis is None:
             out = self._probe(slot, inst, t0)
             if out is not None:
                 return out
@@ -197,8 +210,12 @@ class HighsBackend:
             _run(slot.replay, h, t0)
             slot.replay = None
         _pass(inst, h)
-        if slot.basis is not None:
+        warm = slot.basis is not None
+        if warm:
             h.setBasis(slot.basis)
+        elif not slot.solved:
+            warm = slot.tainted = self._start_from_neighbour(slot, inst, h)
+        slot.solved = True
         out = _run(inst, h, t0)
         if out.status == SOLVER_ERROR:
             # HiGHS can fail on these ill-conditioned LPs (near-integrating slip models): a
@@ -212,8 +229,56 @@ class HighsBackend:
         basis = h.getBasis()
         slot.basis = basis if (basis.valid and out.status in (OPTIMAL, INFEASIBLE)) else None
         slot.infeasible = out.status == INFEASIBLE
+        if slot.infeasible and warm:  # a warm simplex run holds its certificate
+            slot.ray = _dual_ray(h, inst.structure.n_row)
         out.time_s = time.perf_counter() - t0
         return out
+
+    def is_tainted(self, structure) -> bool:
+        """Whether the model of ``structure`` descends from a neighbour's basis."""
+        slot = self._slots.get(id(structure))
+        return bool(slot is not None and slot.tainted)
+
+    def solve_fresh(self, inst: LPInstance) -> LPOutcome:
+        """Solve ``inst`` on a new model of its structure, from scratch (presolve, dual
+        simplex), as the structure's first solve did before neighbour starts existed; the
+        structure keeps this model. The answer a campaign applies comes from here or from
+        a model that did, so it does not depend on which neighbours were solved before (a
+        resumed campaign, whose caches start empty, gives the same numbers)."""
+        self._slots.pop(id(inst.structure), None)
+        slot = _Slot(new_highs(), structure=inst.structure, solved=True)
+        _options(slot.highs, self.time_limit_s, presolve=True)
+        self._slots[id(inst.structure)] = slot
+        return self.solve(inst)
+
+    def _start_from_neighbour(self, slot: _Slot, inst: LPInstance, h) -> bool:
+        """A structure's first solve, warm: the basis of the nearest K1 that has one, mapped
+        column by column and row by row (an "alien" basis, which HiGHS completes and
+        repairs). A few simplex iterations instead of ~600 from scratch; the answer is
+        checked like any other. Nothing is set where no neighbour has a basis (False)."""
+        import highspy
+
+        st = inst.structure
+        donors = [o for o in self._slots.values() if o is not slot and o.basis is not None
+                  and o.structure is not None and o.structure.spec == st.spec
+                  and o.structure.orders == st.orders]
+        if not donors:
+            return False
+        donor = min(donors, key=lambda o: (abs(o.structure.k1 - st.k1), o.structure.k1))
+        col, row = st.map_from(donor.structure)
+        status = highspy.HighsBasisStatus
+        old_col, old_row = donor.basis.col_status, donor.basis.row_status
+        lower, upper = np.isfinite(inst.col_lower), np.isfinite(inst.col_upper)
+        cols = [old_col[c] if c >= 0 else status.kLower if lower[j] else
+                status.kUpper if upper[j] else status.kZero for j, c in enumerate(col)]
+        rows = [old_row[r] if r >= 0 else status.kBasic for r in row]
+        basis = highspy.HighsBasis()
+        basis.col_status, basis.row_status = cols, rows
+        basis.alien, basis.valid = True, True
+        if h.setBasis(basis).name == "kError":  # pragma: no cover - HiGHS refused it
+            _pass(inst, h)  # drops whatever was set: a cold solve as before
+            return False
+        return True
 
     def _probe(self, slot: _Slot, inst: LPInstance, t0: float) -> LPOutcome | None:
         """Infeasibility of a structure that was infeasible last time, re-proved warm.

@@ -364,6 +364,51 @@ class LPStructure:
             offsets={"u": cu, "p": cp, "s": cs, "z": cz, "dp": cdp, "dm": cdm, "sw": csw},
             blocks=blocks, theta_size=t_g + 1, approach_cols=approach)
 
+    def map_from(self, other: LPStructure) -> tuple[np.ndarray, np.ndarray]:
+        """Which column and row of ``other`` (the same LP for another K1) each column and
+        row of this structure corresponds to (-1: none), for a warm start across K1.
+
+        The fill is aligned at k = 0 (a longer fill repeats the last fill sample), the rest
+        (contact, ramp, slip phase) at the switch: sample k here is sample k - (K1 - K1')
+        there from the contact on. Needs the same specification and model orders.
+        """
+        if other.spec != self.spec or other.orders != self.orders:
+            raise ValueError("map_from needs the same LP specification and model orders")
+        d = self.k1 - other.k1
+        n_c = self.n_contact
+        mc_new, mc_old = self.k1 - n_c, other.k1 - n_c
+        k = np.arange(self.horizon)
+        m = np.where(k >= mc_new, k - d, np.minimum(k, mc_old - 1))
+        m = np.where((m >= 0) & (m < other.horizon), m, -1)
+        on, oo = self.offsets, other.offsets
+        col = np.full(self.n_col, -1, dtype=np.int64)
+        ok = m >= 0
+        col[on["u"] + k[ok]] = oo["u"] + m[ok]
+        col[on["p"] + k[ok]] = oo["p"] + m[ok]
+        inc = ok & (k >= 1) & (m >= 1)  # d+(k), d-(k) for k = 1..K-1
+        col[on["dp"] + k[inc] - 1] = oo["dp"] + m[inc] - 1
+        col[on["dm"] + k[inc] - 1] = oo["dm"] + m[inc] - 1
+        col[on["s"]:on["s"] + self.k2] = oo["s"] + np.arange(self.k2)
+        kz = np.arange(mc_new + 1)
+        col[on["z"] + kz] = oo["z"] + np.where(kz == mc_new, mc_old, np.minimum(kz, mc_old - 1))
+        if self.n_col > on["sw"]:
+            col[on["sw"]] = oo["sw"]
+        row = np.full(self.n_row, -1, dtype=np.int64)
+        for name, (lo, hi) in self.blocks.items():
+            olo, ohi = other.blocks[name]
+            i = np.arange(hi - lo)
+            if name == "P1":
+                src = np.where(m[i] < other.k1, m[i], -1)
+            elif name == "Z":
+                src = np.minimum(i, mc_old - 1)
+            elif name == "DU":  # rows k = 1..K-1
+                src = np.where(m[i + 1] >= 1, m[i + 1] - 1, -1)
+            else:  # blocks aligned at the switch or of fixed size
+                src = i
+            good = (src >= 0) & (src < ohi - olo)
+            row[lo + i[good]] = olo + src[good]
+        return col, row
+
     def model_rhs(self, data: LPData) -> dict[str, np.ndarray]:
         """Right-hand sides of the three model blocks: offsets and the known past."""
         k1, n_k = self.k1, self.horizon

@@ -237,13 +237,17 @@ class LowLevelOptimizer:
         return name, path
 
     def solve_lp(self, data: LPData, k1: int, solver: str | None = None,
-                 path: str | None = None) -> LPOutcome:
-        """Solve the LP of one ``k1`` and check its answer (any failure becomes a status)."""
+                 path: str | None = None, *, fresh: bool = False) -> LPOutcome:
+        """Solve the LP of one ``k1`` and check its answer (any failure becomes a status).
+        ``fresh``: on a new model, from scratch (HiGHS warm path; see
+        :meth:`~ilc.lowlevel.backend_highs.HighsBackend.solve_fresh`)."""
         name, path = self._resolve(solver, path)
         t0 = time.perf_counter()
         try:
             inst = self.structure(k1, data.orders).instance(data)
-            out = self.backend(name, path).solve(inst)
+            be = self.backend(name, path)
+            out = be.solve_fresh(inst) if fresh and hasattr(be, "solve_fresh") \
+                else be.solve(inst)
         except Exception as exc:  # noqa: BLE001 - any solver failure becomes a status
             return LPOutcome(SOLVER_ERROR, time_s=time.perf_counter() - t0,
                              message=f"{name} failed at K1={k1}: {type(exc).__name__}: {exc}")
@@ -346,6 +350,19 @@ class LowLevelOptimizer:
                                       **base)
             return LowLevelResult(status=INFEASIBLE_BRACKET, message=(
                 f"no feasible K1 in [{self.spec.k1_min}, {self.spec.k1_max}]"), **base)
+        be = self.backend(name, use_path)
+        if getattr(be, "is_tainted", None) is not None \
+                and be.is_tainted(self.structure(k1_star, data.orders)):
+            # K1*'s answer from a model that started from a neighbour's basis: solved again
+            # from scratch, so the command does not depend on the search's history
+            out = self.solve_lp(data, k1_star, name, use_path, fresh=True)
+            log.append(CandidateLog(k1_star, out.status, out.time_s, out.objective,
+                                    out.iterations))
+            base.update(solve_time_s=time.perf_counter() - t0, n_lps=len(log))
+            if out.status != OPTIMAL:
+                return LowLevelResult(status=out.status, message=out.message or (
+                    f"{out.status} at K1*={k1_star} solved from scratch"), **base)
+            outcomes[k1_star] = out
         result = self._result(k1_star, outcomes[k1_star], data, base)
         if k1 is None:
             self.last_feasible = result
