@@ -28,7 +28,7 @@ from ilc.laws import (
     update_inverse_gamma,
     update_p1,
 )
-from ilc.lowlevel import LowLevelOptimizer, LowLevelResult, ModelSet, ramp_samples
+from ilc.lowlevel import LowLevelOptimizer, LowLevelResult, LPSpec, ModelSet, ramp_samples
 from ilc.model_bank import ModelBank
 from ilc.plausibility import check_measurement
 from ilc.speeds import condition_measurement, output_jerk_rad_s3
@@ -230,7 +230,7 @@ class LearningController:
             return min(lp.p_ub_bar, lp.u_ub - 0.5)
         return lp.p_ub_bar
 
-    def lp_spec(self):
+    def lp_spec(self) -> LPSpec:
         """The LP of the next plan: ``config.lp`` with N = :attr:`ramp_samples` and the
         slip-acceleration bound :attr:`lp_sddot_max_per_s2`."""
         lp = self.config.lp

@@ -22,7 +22,15 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ilc.lowlevel.lp import INFEASIBLE, OPTIMAL, SOLVER_ERROR, TIME_LIMIT, LPInstance, LPOutcome
+from ilc.lowlevel.lp import (
+    INFEASIBLE,
+    OPTIMAL,
+    SOLVER_ERROR,
+    TIME_LIMIT,
+    LPInstance,
+    LPOutcome,
+    LPStructure,
+)
 
 _STATUS: dict[str, str] = {
     "kOptimal": OPTIMAL,
@@ -135,7 +143,7 @@ class _Slot:
     """
 
     highs: object
-    structure: object = None
+    structure: LPStructure | None = None
     basis: object | None = None
     infeasible: bool = False
     probe: object | None = None
@@ -234,7 +242,7 @@ class HighsBackend:
         out.time_s = time.perf_counter() - t0
         return out
 
-    def is_tainted(self, structure) -> bool:
+    def is_tainted(self, structure: LPStructure) -> bool:
         """Whether the model of ``structure`` descends from a neighbour's basis."""
         slot = self._slots.get(id(structure))
         return bool(slot is not None and slot.tainted)
