@@ -35,22 +35,11 @@ import math
 import numpy as np
 from scipy import signal
 
-from ilc.speeds import lowpass, output_jerk_rad_s3
+from ilc.speeds import JERK_FILTER_HZ, lowpass, output_jerk_rad_s3
 from plant.interface import Engagement, normalized_slip
 
 SYNC_SLIP = 0.01
 """Slip below which the clutch counts as synchronised (DESIGN.md)."""
-
-JERK_FILTER_HZ = 10.0
-"""Bandwidth at which the output jerk is evaluated, Hz.
-
-The simulated driveline is rigid, so the output acceleration steps at lock-up and the raw
-derivative would depend only on the sample rate. Comfort is judged on low-passed
-acceleration (ISO 2631-1 weights whole-body vibration mostly below 10 Hz; drivelines
-filter the torque the same way), so the jerk is the derivative of the true acceleration
-after a zero-phase 2nd-order Butterworth low pass at this frequency.
-"""
-
 
 def _first_command_time(e: Engagement) -> float:
     nz = np.flatnonzero(np.asarray(e.command) > 0.0)
@@ -219,11 +208,6 @@ largest ``|measured - true|`` engagement time in s (compliant: in 95 % of engage
 the range of measured / true max |jerk|; None: no bound (the measured jerk is the hub's, the
 true one the load's)."""
 
-def _lowpass(x: np.ndarray, dt: float, cutoff_hz: float) -> np.ndarray:
-    """:func:`ilc.speeds.lowpass` (the controller judges its own jerk with the same filter)."""
-    return lowpass(x, dt, cutoff_hz)
-
-
 def _fill_gaps(x: np.ndarray) -> np.ndarray:
     """Non-finite samples replaced by linear interpolation between their finite neighbours."""
     x = np.asarray(x, dtype=float)
@@ -324,7 +308,7 @@ def _filtered_slip(t: np.ndarray, slip: np.ndarray, cutoff_hz: float) -> np.ndar
     s = _fill_gaps(slip)
     if t.size < 3 or not np.isfinite(s).all():
         return s
-    return _lowpass(s, float(t[1] - t[0]), cutoff_hz)
+    return lowpass(s, float(t[1] - t[0]), cutoff_hz)
 
 
 def _engagement_time(e: Engagement, t: np.ndarray, s: np.ndarray, sync_slip: float) -> float:
@@ -338,14 +322,10 @@ def _contact_time(t: np.ndarray, slip: np.ndarray, level: float) -> float:
     return float(t[k[0]]) if k.size else math.nan
 
 
-def _jerk(t: np.ndarray, w_out: np.ndarray, cutoff_hz: float) -> np.ndarray:
-    return output_jerk_rad_s3(t, w_out, cutoff_hz)
-
-
 def _max_jerk_after(t: np.ndarray, w_out: np.ndarray, tc: float, cutoff_hz: float) -> float:
     if not math.isfinite(tc):
         return math.nan
-    vals = np.abs(_jerk(t, w_out, cutoff_hz)[t >= tc])
+    vals = np.abs(output_jerk_rad_s3(t, w_out, cutoff_hz)[t >= tc])
     return float(np.max(vals)) if vals.size and np.isfinite(vals).all() else math.nan
 
 
@@ -395,7 +375,7 @@ def jerk_measured_rad_s3(e: Engagement, cutoff_hz: float = JERK_FILTER_HZ) -> np
     """
     m = e.measurement
     t = np.asarray(m.t, dtype=float)
-    return _jerk(t, reconstruct_speed(t, m.speed_out_rad_s), cutoff_hz)
+    return output_jerk_rad_s3(t, reconstruct_speed(t, m.speed_out_rad_s), cutoff_hz)
 
 
 def max_abs_jerk_measured(e: Engagement, cutoff_hz: float = JERK_FILTER_HZ) -> float:

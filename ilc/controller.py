@@ -167,7 +167,6 @@ class LearningController:
         self.lp_sddot_max_per_s2 = float(config.lp.sddot_max_per_s2)
         """The LP's slip-acceleration bound of the next plan, 1/s^2 (:class:`~ilc.config.
         JerkGuard` lowers it)."""
-        self._as_planned = False
         self._gamma_signs = (0, 0)
         """(sign of the last non-zero C of eq. 2, sign changes so far)."""
 
@@ -438,10 +437,6 @@ class LearningController:
         laws = self.config.laws
         db = laws.dead_band if widen == 1.0 else min(laws.dead_band * widen, 0.9)
         timing = contact_timing_error(used.t_start_pred_s, t_start, laws, db)
-        # near plan: contact within half the timing law's scale, no more than half its
-        # slip scale of extra torque at K1* (the jerk guard judges only such engagements)
-        self._as_planned = (abs(used.t_start_pred_s - t_start) <= 0.5 * laws.sigma_s
-                            and laws.s1_target - s1 <= 0.5 * laws.varsigma)
         inv_used, p1_used = 1.0 / self.gamma, self.p1_bar
         inv = update_inverse_gamma(inv_used, used.t_start_pred_s, t_start, laws, db,
                                    step_scale=self._gamma_step_scale(timing))
@@ -552,8 +547,7 @@ class LearningController:
             if kept is None:  # an engagement as predicted leaves the LP's data as they were
                 self._last_s1 = s1
             self._apply_laws(used, t_start, s1, widen)
-            if self._as_planned:  # no more torque than planned: the jerk is the plan's
-                self._guard_jerk(used, measurement, t_start)
+            self._guard_jerk(used, measurement, t_start, s1)
         self._update_settled(optimised and kept is not None, before)
         t0 = time.perf_counter()
         if kept is not None:
@@ -612,30 +606,40 @@ class LearningController:
         log.info("jerk guard: plans start at %.1f /s^2 with a ramp of N = %d samples",
                  a, self.ramp_samples)
 
-    def _guard_jerk(self, used: LowLevelResult, measurement: Measurement,
-                    t_start: float) -> None:
+    GUARD_TARGET = 0.9
+    """Measured jerk over the comfort limit that a :class:`~ilc.config.JerkGuard` back-off
+    aims at."""
+
+    def _guard_jerk(self, used: LowLevelResult, measurement: Measurement, t_start: float,
+                    s1: float) -> None:
         """:class:`~ilc.config.JerkGuard` after an optimised engagement near plan: where the
         measured jerk of a phase is above the guard's fraction of the limit, that phase backs
-        off to where it would have been at 0.9 of the limit (the ramp from contact longer,
-        the LP's slip-acceleration bound lower), never beyond the LP's own numbers, never
-        forward."""
-        ext = self.config.jerk_guard
-        if ext is None or self.period_timed_speeds:
+        off to where it would have been at :attr:`GUARD_TARGET` of the limit (the ramp from
+        contact longer, the LP's slip-acceleration bound lower), never beyond the LP's own
+        numbers, never forward. Near plan: the contact within half the timing law's scale
+        of its prediction, no more than half its slip scale of extra slip drop at K1*
+        (otherwise the jerk is that of a wrong gamma or p1, not of the plan)."""
+        ext, lp, laws = self.config.jerk_guard, self.config.lp, self.config.laws
+        n, a = self.ramp_samples, self.lp_sddot_max_per_s2
+        if ext is None or self.period_timed_speeds \
+                or (n >= lp.n_contact and a <= lp.sddot_max_per_s2):  # nothing to back off
             return
-        lp = self.config.lp
+        if not (abs(used.t_start_pred_s - t_start) <= 0.5 * laws.sigma_s
+                and laws.s1_target - s1 <= 0.5 * laws.varsigma):
+            return
         r_ramp, r_slip = self.measured_jerk_ratios(measurement, int(used.k1), t_start)
-        n = self.ramp_samples
+        target = self.GUARD_TARGET
         if n < lp.n_contact and math.isfinite(r_ramp) and r_ramp > ext.jerk_fraction:
-            # the ramp's jerk falls with 1/N^2: the N that brings it to 0.9 of the limit
-            self.ramp_samples = min(max(int(math.ceil(n * math.sqrt(r_ramp / 0.9))), n + 1),
-                                    lp.n_contact)
+            # the ramp's jerk falls with 1/N^2: the N that brings it to the target
+            self.ramp_samples = min(max(int(math.ceil(n * math.sqrt(r_ramp / target))),
+                                        n + 1), lp.n_contact)
             self._p1_secant = None  # the s1(p1) line of another ramp
             log.info("jerk guard: jerk from contact to K1* %.2f of the limit; N %d -> %d "
                      "samples", r_ramp, n, self.ramp_samples)
-        a = self.lp_sddot_max_per_s2
         if a > lp.sddot_max_per_s2 and math.isfinite(r_slip) and r_slip > ext.jerk_fraction:
-            # the slip-phase jerk scales with the bound: the one that brings it to 0.9
-            self.lp_sddot_max_per_s2 = max(min(a * 0.9 / r_slip, a * (1.0 - ext.sddot_step)),
+            # the slip-phase jerk scales with the bound: the one that brings it to the target
+            self.lp_sddot_max_per_s2 = max(min(a * target / r_slip,
+                                               a * (1.0 - ext.sddot_step)),
                                            lp.sddot_max_per_s2)
             log.info("jerk guard: slip-phase jerk %.2f of the limit; LP slip acceleration "
                      "%.2f -> %.2f /s^2", r_slip, a, self.lp_sddot_max_per_s2)

@@ -21,9 +21,14 @@ from scipy import signal
 from plant.interface import Measurement
 
 JERK_FILTER_HZ = 10.0
-"""Bandwidth at which an output jerk is judged, Hz (ISO 2631-1 weights whole-body
-vibration mostly below 10 Hz): a zero-phase 2nd-order Butterworth low pass of the
-acceleration before it is differentiated."""
+"""Bandwidth at which an output jerk is judged, Hz (the controller's and the evaluation's,
+:mod:`experiments.metrics`).
+
+A rigid driveline's output acceleration steps at lock-up, so the raw derivative would
+depend only on the sample rate. Comfort is judged on low-passed acceleration (ISO 2631-1
+weights whole-body vibration mostly below 10 Hz; drivelines filter the torque the same
+way): the jerk is the derivative of the acceleration after a zero-phase 2nd-order
+Butterworth low pass at this frequency."""
 
 PAD_S = 0.3
 """Padding of the zero-phase filter at each end, s (the 10 Hz filter settles in ~0.1 s)."""

@@ -37,8 +37,9 @@ def _measurement(t_contact_s: float, jerk_rad_s3: float, ramp_s: float,
 
 
 def _used(k1: int) -> LowLevelResult:
+    """A plan whose contact was predicted at 0.2 s (the measurements' contact)."""
     return LowLevelResult(status="optimal", k1=k1, pressure_bar=np.full(k1 + 120, 5.0),
-                          sample_time_s=0.01)
+                          sample_time_s=0.01, t_start_pred_s=0.2)
 
 
 def _guarded(**kw) -> LearningController:
@@ -91,33 +92,42 @@ def test_guard_backs_each_phase_off_never_forward_never_past_the_lp():
     hard_ramp = _measurement(0.2, 660.0, 0.13)  # ~1.1 x the limit from contact to K1*
     r_ramp, _ = ctl.measured_jerk_ratios(hard_ramp, 36, 0.2)
     assert 1.05 < r_ramp < 1.2
-    ctl._guard_jerk(_used(36), hard_ramp, t_start=0.2)
+    ctl._guard_jerk(_used(36), hard_ramp, t_start=0.2, s1=0.9)
     # the ramp's jerk falls with 1/N^2: the N that would have given 0.9 of the limit
     assert ctl.ramp_samples == math.ceil(13 * math.sqrt(r_ramp / 0.9)) == 15
     assert ctl.lp_sddot_max_per_s2 == 12.0
     hard_slip = _measurement(0.2, 300.0, 0.1, t_switch_s=0.45, slip_jerk_rad_s3=-660.0)
     _, r_slip = ctl.measured_jerk_ratios(hard_slip, 36, 0.2)
-    ctl._guard_jerk(_used(36), hard_slip, t_start=0.2)
+    ctl._guard_jerk(_used(36), hard_slip, t_start=0.2, s1=0.9)
     assert ctl.ramp_samples == 15
     assert ctl.lp_sddot_max_per_s2 == pytest.approx(12.0 * 0.9 / r_slip)
     assert ctl.lp_sddot_max_per_s2 < 10.8
     a = ctl.lp_sddot_max_per_s2
     soft = _measurement(0.2, 300.0, 0.1, t_switch_s=0.45, slip_jerk_rad_s3=-300.0)
-    ctl._guard_jerk(_used(36), soft, t_start=0.2)  # room in both: nothing goes forward
+    ctl._guard_jerk(_used(36), soft, t_start=0.2, s1=0.9)  # room in both: nothing goes forward
     assert ctl.ramp_samples == 15 and ctl.lp_sddot_max_per_s2 == a
     barely = _measurement(0.2, 300.0, 0.1, t_switch_s=0.45, slip_jerk_rad_s3=-550.0)
     _, r = ctl.measured_jerk_ratios(barely, 36, 0.2)
     assert 0.95 < r < 1.0  # just over the guard's fraction: the step is at least 10 %
-    ctl._guard_jerk(_used(36), barely, t_start=0.2)
+    ctl._guard_jerk(_used(36), barely, t_start=0.2, s1=0.9)
     assert ctl.lp_sddot_max_per_s2 == pytest.approx(max(0.9 * a, 8.0))
     for _ in range(20):
-        ctl._guard_jerk(_used(40), hard_ramp, t_start=0.2)
-        ctl._guard_jerk(_used(40), hard_slip, t_start=0.2)
+        ctl._guard_jerk(_used(40), hard_ramp, t_start=0.2, s1=0.9)
+        ctl._guard_jerk(_used(40), hard_slip, t_start=0.2, s1=0.9)
     assert ctl.ramp_samples == 20 and ctl.lp_sddot_max_per_s2 == 8.0  # the LP's own
+    # an engagement off plan teaches the guard nothing: the contact 40 ms from its
+    # prediction, or the slip at K1* 0.03 below s1* (more torque than planned)
+    off = _guarded()
+    off._start_guard()
+    off._guard_jerk(_used(36), hard_ramp, t_start=0.24, s1=0.9)
+    off._guard_jerk(_used(36), hard_ramp, t_start=0.2, s1=0.87)
+    assert (off.ramp_samples, off.lp_sddot_max_per_s2) == (13, 12.0)
+    off._guard_jerk(_used(36), hard_ramp, t_start=0.2, s1=0.93)  # less torque: judged
+    assert off.ramp_samples == 15
     rest = _guarded()
     rest._start_guard()
     rest.period_timed_speeds = True
-    rest._guard_jerk(_used(36), hard_ramp, t_start=0.2)
+    rest._guard_jerk(_used(36), hard_ramp, t_start=0.2, s1=0.9)
     assert rest.ramp_samples == 13
 
 

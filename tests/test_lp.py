@@ -244,11 +244,10 @@ def test_a_farkas_ray_proves_its_lp_and_a_nearby_one_infeasible():
     assert inst.proves_infeasible(ray)
     # the next engagement's LP: p1 moved by 0.05 bar, the same ray still proves it
     assert _instance(k_bad, REFERENCE_P1_BAR + 0.05).proves_infeasible(ray)
-    # it proves nothing about a feasible LP, nor does a wrong-sized or non-finite ray
+    # it proves nothing about a feasible LP (here: the ray resized to K1*'s rows), nor does
+    # a wrong-sized or non-finite ray
     feasible = _instance(res.k1)
-    assert not feasible.proves_infeasible(ray[:feasible.structure.n_row]
-                                          if ray.size >= feasible.structure.n_row
-                                          else np.resize(ray, feasible.structure.n_row))
+    assert not feasible.proves_infeasible(np.resize(ray, feasible.structure.n_row))
     assert not inst.proves_infeasible(ray[:-1])
     bad = ray.copy()
     bad[0] = np.nan

@@ -107,7 +107,7 @@ def _outcome(h, t0: float) -> LPOutcome:
 def _dual_ray(h, n_row: int) -> np.ndarray | None:
     """The Farkas certificate HiGHS holds after an infeasible simplex solve (None: none)."""
     try:
-        status, has_ray, ray = h.getDualRay()
+        _, has_ray, ray = h.getDualRay()
     except Exception:  # noqa: BLE001 - an older highspy without the array return
         return None
     ray = np.asarray(ray, dtype=float) if has_ray else None

@@ -239,15 +239,14 @@ class LowLevelOptimizer:
     def solve_lp(self, data: LPData, k1: int, solver: str | None = None,
                  path: str | None = None, *, fresh: bool = False) -> LPOutcome:
         """Solve the LP of one ``k1`` and check its answer (any failure becomes a status).
-        ``fresh``: on a new model, from scratch (HiGHS warm path; see
-        :meth:`~ilc.lowlevel.backend_highs.HighsBackend.solve_fresh`)."""
+        ``fresh``: on a new model, from scratch (only asked of a back end whose answer was
+        tainted: :meth:`~ilc.lowlevel.backend_highs.HighsBackend.solve_fresh`)."""
         name, path = self._resolve(solver, path)
         t0 = time.perf_counter()
         try:
             inst = self.structure(k1, data.orders).instance(data)
             be = self.backend(name, path)
-            out = be.solve_fresh(inst) if fresh and hasattr(be, "solve_fresh") \
-                else be.solve(inst)
+            out = be.solve_fresh(inst) if fresh else be.solve(inst)
         except Exception as exc:  # noqa: BLE001 - any solver failure becomes a status
             return LPOutcome(SOLVER_ERROR, time_s=time.perf_counter() - t0,
                              message=f"{name} failed at K1={k1}: {type(exc).__name__}: {exc}")
@@ -350,9 +349,10 @@ class LowLevelOptimizer:
                                       **base)
             return LowLevelResult(status=INFEASIBLE_BRACKET, message=(
                 f"no feasible K1 in [{self.spec.k1_min}, {self.spec.k1_max}]"), **base)
-        be = self.backend(name, use_path)
-        if getattr(be, "is_tainted", None) is not None \
-                and be.is_tainted(self.structure(k1_star, data.orders)):
+        # a back end needs only solve(); one whose answers can depend on what it solved
+        # before says so by is_tainted (HiGHS's neighbour starts)
+        tainted = getattr(self.backend(name, use_path), "is_tainted", None)
+        if tainted is not None and tainted(self.structure(k1_star, data.orders)):
             # K1*'s answer from a model that started from a neighbour's basis: solved again
             # from scratch, so the command does not depend on the search's history
             out = self.solve_lp(data, k1_star, name, use_path, fresh=True)
