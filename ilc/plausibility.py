@@ -68,6 +68,7 @@ from ``report.measurement``.
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable
 from dataclasses import dataclass, fields, replace
 
 import numpy as np
@@ -243,6 +244,31 @@ def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
     d = np.diff(m)
     return list(zip(np.flatnonzero(d == 1).tolist(), np.flatnonzero(d == -1).tolist(),
                     strict=True))
+
+
+def _repeat_lags(x: np.ndarray, need: int, min_lag: int) -> list[int]:
+    """Lags (>= ``min_lag``, ascending) at which some non-constant window of ``need``
+    samples of ``x`` appears again, bit for bit.
+
+    A run of at least ``need`` samples equal to the record ``lag`` samples earlier that holds
+    two or more distinct values contains such a window, so only these lags can hold a
+    replay: one pass over the windows instead of one comparison of the record per lag.
+    """
+    xs = np.asarray(x, dtype=float) + 0.0  # -0.0 and 0.0 compare equal: one bit pattern
+    nw = xs.size - need + 1
+    if nw <= 1:
+        return []
+    changes = np.concatenate([[0], np.cumsum(xs[1:] != xs[:-1])])
+    moving = np.flatnonzero(changes[need - 1:] - changes[:nw] > 0)
+    raw, width = xs.tobytes(), need * xs.itemsize
+    seen: dict[bytes, list[int]] = {}
+    lags: set[int] = set()
+    for k in moving.tolist():
+        key = raw[k * xs.itemsize:k * xs.itemsize + width]
+        earlier = seen.setdefault(key, [])
+        lags.update(k - j for j in earlier if k - j >= min_lag)
+        earlier.append(k)
+    return sorted(lags)
 
 
 def _fill(x: np.ndarray, bad: np.ndarray) -> np.ndarray:
@@ -572,7 +598,10 @@ class _Checker:
     def _replay(self, x: np.ndarray) -> tuple[int, int, int] | None:
         lim = self.lim
         need = lim.frozen_min_samples
-        for lag in range(lim.frozen_min_lag, self.n - need + 1):
+        lags: Iterable[int] = range(lim.frozen_min_lag, self.n - need + 1)
+        if lim.frozen_min_distinct >= 2 and need >= 2:
+            lags = _repeat_lags(x, need, lim.frozen_min_lag)
+        for lag in lags:
             eq = x[lag:] == x[:-lag]
             if eq.sum() < need:
                 continue

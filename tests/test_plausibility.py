@@ -283,3 +283,47 @@ def test_bad_arguments_raise():
     with pytest.raises(ValueError, match="previous"):
         check_measurement(m, previous=np.zeros(3))
     assert check_measurement(m, limits=PlausibilityLimits()).verdict == "ok"
+
+
+# --- the replay search's candidate lags ------------------------------------------------------
+def _replay_by_every_lag(x: np.ndarray, need: int, min_lag: int, min_distinct: int):
+    """The replay search as specified: every lag, every run of equal samples."""
+    from ilc.plausibility import _runs
+
+    for lag in range(min_lag, x.size - need + 1):
+        for a, b in _runs(x[lag:] == x[:-lag]):
+            if b - a >= need and np.unique(x[a + lag:b + lag]).size >= min_distinct:
+                return a + lag, b + lag, lag
+    return None
+
+
+def test_replay_candidate_lags_find_what_every_lag_finds():
+    """The window index (:func:`ilc.plausibility._repeat_lags`) returns the same replay as
+    a search over every lag: quantised noise, constant stretches, signed zeros, NaN and
+    planted replays of 30-60 samples at lags of 10-900."""
+    from ilc.plausibility import _Checker
+
+    rng = np.random.default_rng(7)
+    lim = PlausibilityLimits()
+    found = 0
+    for case in range(60):
+        n = 1200
+        x = np.round(rng.normal(0.0, 0.4, n).cumsum() * 20) / 20  # a 0.05 bar ADC step
+        x[rng.integers(0, n - 200):][:150] = 0.0  # a stretch at rest
+        if case % 3 == 0:
+            x[:40] = -0.0
+        if case % 5 == 0:
+            x[rng.integers(0, n)] = np.nan
+        if case % 2 == 0:
+            lag, length = int(rng.integers(10, 900)), int(rng.integers(30, 60))
+            a = int(rng.integers(0, n - lag - length))
+            x[a + lag:a + lag + length] = x[a:a + length]
+        m = Measurement(t=np.arange(n) * 1e-3, pressure_bar=x, current_a=np.zeros(n),
+                        speed_in_rad_s=np.full(n, 100.0), speed_out_rad_s=np.zeros(n),
+                        temperature_c=40.0)
+        chk = _Checker(m, None, "pressure", None, lim)
+        want = _replay_by_every_lag(x, lim.frozen_min_samples, lim.frozen_min_lag,
+                                    lim.frozen_min_distinct)
+        assert chk._replay(x) == want, case
+        found += want is not None
+    assert 20 <= found <= 45  # the planted replays are found, the noise alone is not
