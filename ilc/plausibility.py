@@ -260,14 +260,17 @@ def _repeat_lags(x: np.ndarray, need: int, min_lag: int) -> list[int]:
         return []
     changes = np.concatenate([[0], np.cumsum(xs[1:] != xs[:-1])])
     moving = np.flatnonzero(changes[need - 1:] - changes[:nw] > 0)
-    raw, width = xs.tobytes(), need * xs.itemsize
-    seen: dict[bytes, list[int]] = {}
+    if moving.size < 2:
+        return []
+    windows = np.ascontiguousarray(np.lib.stride_tricks.sliding_window_view(xs, need)[moving])
+    keys = windows.view(np.dtype((np.void, need * xs.itemsize))).ravel()
+    _, group, count = np.unique(keys, return_inverse=True, return_counts=True)
+    again = np.flatnonzero(count[group] > 1)
     lags: set[int] = set()
-    for k in moving.tolist():
-        key = raw[k * xs.itemsize:k * xs.itemsize + width]
-        earlier = seen.setdefault(key, [])
-        lags.update(k - j for j in earlier if k - j >= min_lag)
-        earlier.append(k)
+    order = again[np.argsort(group[again], kind="stable")]
+    for same in np.split(moving[order], np.flatnonzero(np.diff(group[order])) + 1):
+        d = same[None, :] - same[:, None]
+        lags.update(d[d >= min_lag].tolist())
     return sorted(lags)
 
 
