@@ -386,9 +386,25 @@ class LearningController:
                         res.status, res.message, self.last_feasible.k1)
             return self._guard(self._plan_from(res, self.last_feasible))
         log.warning("low level: %s (%s) and no feasible command yet; repeating the "
-                    "feed-forward engagement", res.status, res.message)
+                    "feed-forward engagement%s", res.status, res.message, self._why_infeasible())
         return self._guard(Plan(result=res, used=None,
                                 command=self.feedforward_plan().command, fallback=True))
+
+    def _why_infeasible(self) -> str:
+        """What in the models makes every LP infeasible, where it can be named ('' if not).
+
+        A slip model whose kiss point (input offset) lies outside the LP's pressure bounds
+        has the clutch brake at zero pressure (or never): no command keeps its slip within
+        the LP's rows. Measured on compliant tooth-wheel plants, where the ringing hub's
+        slip is explained by a tiny gain times a huge offset (kiss points of -88 bar).
+        """
+        kiss, lp = self.kiss_point_bar(), self.config.lp
+        if not math.isfinite(kiss) or lp.p_lb_bar <= kiss <= lp.p_ub_bar:
+            return ""
+        return (f"; the slip model puts the kiss point at {kiss:.1f} bar, outside the "
+                f"pressure bounds [{lp.p_lb_bar:g}, {lp.p_ub_bar:g}] bar: it does not describe "
+                f"this clutch (the measured slip is not what a rigid driveline gives: check "
+                f"the speed sensors and the driveline)")
 
     # -- learning -------------------------------------------------------------------------
     def band_factor(self) -> float:

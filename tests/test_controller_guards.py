@@ -148,3 +148,25 @@ def test_a_slip_locked_at_the_switch_is_refused_not_raised(initialised):
     out = bank.update(u, p, locked, k1)
     assert out["all"].startswith("refused: no slip phase")
     assert (bank.filling_pressure.model, bank.slip_pressure.model, bank.slip.model) == before
+
+
+def test_an_lp_infeasible_for_an_impossible_kiss_point_says_so(caplog):
+    """Tuning plant 1029 (compliant, tooth wheels): the slip model fitted to the feed-forward
+    engagement explains the ringing hub's slip by a tiny gain times an offset of about -88
+    bar, so no K1 is feasible; the warning names that kiss point instead of only repeating
+    the feed-forward engagement."""
+    from experiments.campaign import new_campaign
+    from plant import random_config
+
+    cfg = random_config(1029)
+    bench, state = new_campaign(iterations=1, temperature_c=40.0, inertia_kgm2=8.4, seed=1029,
+                                bench_config=cfg)
+    ctl = state.controller
+    ff = ctl.feedforward_plan()
+    ctl.initialise(ff, bench.engage(ff.command, ctl.sample_time_s, kind="pressure").measurement)
+    assert not -1.0 < ctl.kiss_point_bar() < 20.0
+    with caplog.at_level(logging.WARNING, logger="ilc"):
+        plan = ctl.plan()
+    assert plan.fallback and plan.used is None
+    msg = [r.getMessage() for r in caplog.records if "repeating the feed-forward" in r.getMessage()]
+    assert msg and "outside the pressure bounds [0, 20] bar" in msg[-1], msg
