@@ -461,9 +461,10 @@ def provenance(state: CampaignState, validation=None) -> dict:
         ``learned``: ``gamma``, ``inverse_gamma`` with its unit, ``p1_bar``, ``k1`` and the
         three ``models`` (:meth:`identification.OutputErrorModel.to_dict`) after the last
         engagement; ``model_validation``: the residual analysis of the last engagement
-        (:func:`experiments.validation.residual_summary`).
+        (:func:`experiments.validation.residual_summary`); ``platform``: what the numbers
+        were computed on (:func:`experiments.export.platform_info`).
     """
-    from experiments.export import inverse_gamma_unit
+    from experiments.export import inverse_gamma_unit, platform_info
     from experiments.validation import residual_summary, validate_campaign
     from ilc.config import to_dict
 
@@ -491,6 +492,7 @@ def provenance(state: CampaignState, validation=None) -> dict:
             "models": rec.get("models"), "slip_rate_model": rec.get("slip_rate_model"),
         },
         "model_validation": residual_summary(v),
+        "platform": platform_info(),
     }
 
 

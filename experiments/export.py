@@ -13,7 +13,8 @@
   ``clutch-ilc campaign --config DIR/config.toml --out OTHER`` runs again to the same
   numbers.
 
-Also the provenance of the result files: :func:`package_version` and :func:`git_commit`.
+Also the provenance of the result files: :func:`package_version`, :func:`git_commit` and
+:func:`platform_info`.
 """
 
 from __future__ import annotations
@@ -53,6 +54,49 @@ def package_version() -> str | None:
         return importlib.metadata.version("clutch-ilc")
     except importlib.metadata.PackageNotFoundError:
         return None
+
+
+PLATFORM_PACKAGES = ("numpy", "scipy", "highspy", "numba", "cvxpy")
+"""The packages whose versions :func:`platform_info` records."""
+
+
+@functools.lru_cache(maxsize=1)
+def platform_info() -> dict[str, Any]:
+    """Where the numbers were made: Python, the CPU and the numerical packages' versions.
+
+    A campaign's figures depend on the last bits of the floating point, which differ between
+    CPUs (numpy picks SIMD code paths at run time) and package versions, and the closed loop
+    amplifies them where the learning is marginal (docs/design-notes.md, "A second platform,
+    a second golden set"), so a result file says what it was computed on. Keys: ``python``,
+    ``machine`` (``platform.machine()``), ``cpu`` (the CPU's model name where the system
+    tells it, else ``platform.processor()``), ``simd`` (the vector extensions numpy found:
+    AVX-512F, AVX2, FMA3, NEON..., empty where it does not say) and ``packages`` (name ->
+    version, None where not installed).
+    """
+    import platform
+
+    cpu = platform.processor()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    try:
+        from numpy._core._multiarray_umath import __cpu_features__ as feats
+    except ImportError:  # pragma: no cover - another numpy layout
+        feats = {}
+    simd = [f for f in ("AVX512F", "AVX2", "FMA3", "AVX", "SSE42", "NEON", "ASIMD", "SVE")
+            if feats.get(f)]
+    packages: dict[str, str | None] = {}
+    for name in PLATFORM_PACKAGES:
+        try:
+            packages[name] = importlib.metadata.version(name)
+        except importlib.metadata.PackageNotFoundError:
+            packages[name] = None
+    return {"python": platform.python_version(), "machine": platform.machine(), "cpu": cpu,
+            "simd": simd, "packages": packages}
 
 
 @functools.lru_cache(maxsize=1)

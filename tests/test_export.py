@@ -11,6 +11,7 @@ import csv
 import importlib.metadata
 import json
 import math
+import platform
 import subprocess
 from dataclasses import replace
 from pathlib import Path
@@ -192,6 +193,11 @@ def test_summary_json_has_provenance_configuration_and_learned_models(campaign):
     assert s["final_inverse_gamma"] == pytest.approx(1.0 / s["final_gamma"], rel=1e-12)
     assert "convergence_rule" in s["definitions"]
     assert set(MODEL_NAMES) <= set(s["model_validation"])
+    plat = s["platform"]
+    assert plat["python"] == platform.python_version() and plat["machine"] == platform.machine()
+    assert plat["packages"]["numpy"] == np.__version__
+    assert plat["packages"]["highspy"] == importlib.metadata.version("highspy")
+    assert isinstance(plat["cpu"], str) and isinstance(plat["simd"], list)
 
 
 def test_config_toml_reruns_to_the_same_iterations_csv(campaign, tmp_path):
