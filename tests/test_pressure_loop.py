@@ -17,11 +17,14 @@ from experiments.valve import (
 )
 from identification.hysteresis import LandingTable
 from ilc.pressure import (
+    CURRENT_MAX_A,
     FUZZY_RULES,
     FUZZY_SETS,
     LOOP_NAMES,
     PID,
     PID_ONLY_GAINS,
+    RELEASE_BAR,
+    CompoundConfig,
     CompoundLoop,
     ExtremumMemory,
     FuzzyPIDConfig,
@@ -34,6 +37,7 @@ from ilc.pressure import (
     make_loop,
     membership,
 )
+from ilc.pressure.base import _SafeLoop
 from plant import make_bench
 from plant.interface import PressureLoop
 
@@ -399,3 +403,188 @@ def test_compound_cuts_the_triangle_hysteresis():
     bare = run_valve_test("triangle", "static")[0]["hysteresis_pct"]
     comp = run_valve_test("triangle", "compound")[0]["hysteresis_pct"]
     assert comp <= 0.2 * bare
+
+
+# --------------------------------------------------------------------------------------
+# the compiled compound step against the Python it replaced
+# --------------------------------------------------------------------------------------
+class _PythonCompound(_SafeLoop):
+    """The compound loop as pure Python (``CompoundLoop`` before its step was compiled):
+    the reference the compiled step must match bit for bit."""
+
+    name = "compound-reference"
+
+    def __init__(self, characterisation, config=None, *, deadband_bar=0.005,
+                 step_threshold_bar=0.1, release_bar=RELEASE_BAR, current_max_a=CURRENT_MAX_A):
+        super().__init__(current_max_a)
+        self.config = config = CompoundConfig() if config is None else config
+        self.ff = HysteresisFeedforward(characterisation, deadband_bar=deadband_bar,
+                                        step_threshold_bar=step_threshold_bar,
+                                        release_bar=release_bar, current_max_a=current_max_a)
+        self.pid = PID(config.pid, current_max_a)
+        self.release_bar = float(release_bar)
+        kiss = float(characterisation.kiss_pressure_bar)
+        self.fill_limit_bar = kiss + config.fill_margin_bar if math.isfinite(kiss) else -1.0
+        width = float(characterisation.hysteresis_width_bar)
+        self.dead_zone_bar = config.dead_zone_fraction * (width if math.isfinite(width) else 0.0)
+        self._reset()
+
+    def _reset(self):
+        self.ff.reset()
+        self.pid.reset()
+        self._ref = math.nan
+        self._rate = 0.0
+        self._prev_target = math.nan
+        self._since_step = math.inf
+        self._still_s = 0.0
+        self._in_fill = False
+
+    def _compute(self, target, measured, dt):
+        cfg = self.config
+        ff = self.ff.feedforward(target)
+        if self._ref != self._ref:
+            self._ref = measured
+            self._prev_target = target
+        a = cfg.reference_time_constant_s / (cfg.reference_time_constant_s + dt)
+        self._ref = a * self._ref + (1.0 - a) * target
+        if self.ff.stepped:
+            self._since_step = 0.0
+        else:
+            b = cfg.rate_filter_s / (cfg.rate_filter_s + dt)
+            self._rate = b * self._rate + (1.0 - b) * (target - self._prev_target) / dt
+        self._prev_target = target
+        if target <= self.release_bar:
+            self.pid.reset()
+            return 0.0
+        in_fill = target < self.fill_limit_bar
+        if self.ff.switched or in_fill != self._in_fill:
+            self.pid.integral = 0.0
+        self._in_fill = in_fill
+        self._since_step += dt
+        self._still_s = self._still_s + dt if abs(self._rate) < cfg.hold_rate_bar_s else 0.0
+        integrate = self._since_step > cfg.step_guard_s
+        dz = self.dead_zone_bar
+        if self._still_s >= cfg.hold_delay_s:
+            if in_fill:
+                return self.pid.update(self._ref, measured, dt, offset=ff,
+                                       kp=cfg.fill_kp_a_per_bar, ki=cfg.hold_ki_a_per_bar_s,
+                                       dead_zone=dz, p_dead_zone=cfg.fill_hold_dead_zone_bar,
+                                       integrate=integrate)
+            return self.pid.update(self._ref, measured, dt, offset=ff,
+                                   kp=cfg.hold_kp_a_per_bar, ki=cfg.hold_ki_a_per_bar_s,
+                                   dead_zone=dz, integrate=integrate)
+        if in_fill:
+            kp, ki = cfg.fill_kp_a_per_bar, cfg.fill_ki_a_per_bar_s
+        else:
+            kp, ki = cfg.move_kp_a_per_bar, cfg.move_ki_a_per_bar_s
+        return self.pid.update(self._ref, measured, dt, offset=ff, kp=kp, ki=ki,
+                               dead_zone=0.0, p_dead_zone=dz, integrate=integrate)
+
+
+def _target_mix(rng, n):
+    """Holds, steps (some on the quarter-bar grid of the landing sizes), ramps, reversals
+    within and beyond the dead band, damped oscillations that fill the extremum memory,
+    releases, noise; NaN targets, measurements and time steps."""
+    t: list[float] = []
+    x = 5.0
+    while len(t) < n:
+        r, k = rng.random(), int(rng.integers(1, 150))
+        if r < 0.15:
+            x = rng.uniform(0.0, 16.0)                               # a step
+        elif r < 0.25:
+            x = 0.25 * int(rng.integers(0, 64))                      # a step onto the grid
+        elif r < 0.33:
+            x = rng.uniform(-1.0, 0.05)                              # a release
+        elif r < 0.36:                                               # a damped oscillation:
+            lo, hi = rng.uniform(0.5, 3.0), rng.uniform(12.0, 16.0)  # > 32 nested extrema
+            for j in range(45):
+                t.extend([hi - 0.1 * j, hi - 0.1 * j - 0.05, lo + 0.1 * j, lo + 0.1 * j + 0.05])
+            x = t[-1]
+            continue
+        elif r < 0.6:                                                # a ramp, either way
+            y = rng.uniform(0.0, 16.0)
+            t.extend(np.linspace(x, y, k).tolist())
+            x = y
+            continue
+        elif r < 0.75:                                               # small reversals
+            t.extend((x + rng.normal(0.0, rng.choice([0.002, 0.01, 0.05]), k)).tolist())
+            continue
+        t.extend([x] * k)
+    target = np.array(t[:n])
+    meas = target + rng.normal(0.0, 0.3, n) + rng.choice([0.0, -2.0], n, p=[0.9, 0.1])
+    meas[rng.random(n) < 0.01] = math.nan
+    target[rng.random(n) < 0.003] = math.nan
+    dts = np.where(rng.random(n) < 0.02, rng.uniform(1e-5, 0.05, n), DT)
+    dts[rng.random(n) < 0.002] = math.nan
+    return target, meas, dts
+
+
+def _landings():
+    five = np.array([0.25, 0.5, 1.0, 2.0, 4.0])          # the sizes of experiment 3
+    six = np.array([0.25, 0.5, 1.0, 2.0, 3.0, 8.0])       # > 4 points: numpy's binary search
+    return [None,
+            LandingTable(sizes_bar=five, f_up=np.array([0.1, 0.0, 0.3, 0.2, 0.05]),
+                         f_down=np.array([1.0, 0.9, 0.7, 0.8, 1.0]), f_up_std=np.zeros(5),
+                         f_down_std=np.zeros(5)),
+            LandingTable(sizes_bar=six, f_up=np.array([0.1, 0.0, 0.3, 0.2, 0.05, 0.0]),
+                         f_down=np.array([1.0, 0.9, 0.7, 0.8, 1.0, 0.95]),
+                         f_up_std=np.zeros(6), f_down_std=np.zeros(6)),
+            LandingTable(sizes_bar=np.array([1.0]), f_up=np.array([0.2]),
+                         f_down=np.array([0.8]), f_up_std=np.zeros(1), f_down_std=np.zeros(1))]
+
+
+@pytest.mark.parametrize("variant", range(6))
+def test_compiled_compound_step_is_bit_for_bit_the_python_one(char, variant, caplog):
+    """6000 steps of a target mix (a reset midway): currents, coefficients, memory and PID
+    state equal with ``==``; landings of 1, 5 (the valve's own) and 6 sizes, none."""
+    landing = _landings()[variant % 4] if variant < 4 else char.landing
+    c = dataclasses.replace(char, landing=landing)
+    kw = {}
+    if variant == 4:                                       # no step detection, no dead band
+        kw = dict(step_threshold_bar=None, deadband_bar=0.0)
+    if variant == 5:                                       # other settings
+        gains = dataclasses.replace(PIDGains(), kd_a_s_per_bar=0.002, integration_band_bar=0.3)
+        kw = dict(config=dataclasses.replace(CompoundConfig(), hold_delay_s=0, pid=gains),
+                  current_max_a=0.9, release_bar=0.2)
+    ref, new = _PythonCompound(c, **kw), CompoundLoop(c, **kw)
+    target, meas, dts = _target_mix(np.random.default_rng(variant), 6000)
+    with caplog.at_level(logging.ERROR, logger="ilc.pressure"):
+        for loop in (ref, new):
+            loop.reset()
+        deepest = 0
+        for k in range(target.size):
+            if k == 4000:                                  # a reset mid-run
+                ref.reset()
+                new.reset()
+            u_ref = ref.step(target[k], meas[k], dts[k])
+            u_new = new.step(target[k], meas[k], dts[k])
+            assert u_new == u_ref, (k, u_new, u_ref)
+            if k % 7 == 0 or k > 5900:                     # the snapshots of the state
+                ff, pid = new.ff, new.pid
+                assert ff.f == ref.ff.f and ff.stepped == ref.ff.stepped, k
+                assert ff.switched == ref.ff.switched, k
+                assert ff.memory.stack == ref.ff.memory.stack, k
+                assert ff.memory.trend == ref.ff.memory.trend, k
+                assert ff.memory.running == ref.ff.memory.running, k
+                assert pid.integral == ref.pid.integral and pid.error == ref.pid.error, k
+                deepest = max(deepest, len(ff.memory.stack))
+    assert new.faults == ref.faults > 0
+    assert deepest >= 30                                   # the memory filled up
+
+
+def test_compiled_landing_is_numpys_interp():
+    from ilc.pressure import compound_kernel as K
+    rng = np.random.default_rng(1)
+    for land in _landings()[1:]:
+        t = np.array([0.0] * K.N_HEADER + [float(land.sizes_bar.size),
+                                          *land.sizes_bar, *land.f_up, *land.f_down])
+        t[K.T_LAND] = K.N_HEADER
+        steps = np.concatenate([rng.uniform(-10, 10, 2000), land.sizes_bar, -land.sizes_bar,
+                                [0.0, -0.0, 1e-300, 100.0]])
+        for x in steps:
+            assert K._landing(t, float(x)) == land(float(x)), x
+
+
+def test_compound_rejects_a_landing_it_cannot_compile(char):
+    with pytest.raises(TypeError, match="LandingTable"):
+        CompoundLoop(dataclasses.replace(char, landing=lambda step: 0.5))

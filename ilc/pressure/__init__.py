@@ -9,7 +9,8 @@ On a transmission these run on the TCU at 1 kHz; every loop implements
   paper (*Pressure control method of an electro-hydraulic actuated clutch considering
   hysteresis*) and the uncompensated static inverse;
 * :mod:`~ilc.pressure.pid` -- PID with anti-windup, and the PID-alone loop;
-* :mod:`~ilc.pressure.compound` -- feed-forward + gain-scheduled PID;
+* :mod:`~ilc.pressure.compound` -- feed-forward + gain-scheduled PID (its step compiled in
+  :mod:`~ilc.pressure.compound_kernel`);
 * :mod:`~ilc.pressure.fuzzy` -- the fuzzy PID of the free-fall-hook paper (Gao et al.,
   *Research on flexible braking control of a crawler crane during the free-fall hook
   process*, Processes 12 (2024) 250).

@@ -17,12 +17,16 @@ import math
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
+import numpy as np
+
+from ilc.pressure import compound_kernel as K
 from ilc.pressure.base import CURRENT_MAX_A, RELEASE_BAR, _SafeLoop
 from ilc.pressure.feedforward import HysteresisFeedforward
 from ilc.pressure.pid import PID, PIDGains
 
 if TYPE_CHECKING:  # pragma: no cover - typing only
     from identification.hysteresis import ValveCharacterisation
+    from ilc.pressure.tables import _FactorLookup, _Uniform1D
 
 
 @dataclass(frozen=True)
@@ -105,6 +109,104 @@ class CompoundConfig:
                                  f"got {v!r}")
 
 
+def _uniform(y_obj: _Uniform1D) -> list[float]:
+    return [y_obj.x0, y_obj.inv_dx, float(y_obj.n), *y_obj.y]
+
+
+def _factor(f: _FactorLookup) -> list[float]:
+    rows = f.rows
+    n_d = rows[0].n
+    if any(r.n != n_d or r.x0 != rows[0].x0 or r.inv_dx != rows[0].inv_dx for r in rows):
+        raise ValueError("Factor table rows on different distance grids")
+    out = [rows[0].x0, rows[0].inv_dx, float(n_d), float(len(f.extrema)), *f.extrema]
+    for r in rows:
+        out.extend(r.y)
+    return out
+
+
+def build_tables(config: CompoundConfig, ff: HysteresisFeedforward, pid: PID, *,
+                 release_bar: float, fill_limit_bar: float, dead_zone_bar: float
+                 ) -> np.ndarray:
+    """The settings and lookup tables of a compound loop as one flat array.
+
+    Parameters
+    ----------
+    config : CompoundConfig
+        Feedback settings.
+    ff : HysteresisFeedforward
+        The loop's feed-forward (its EOL table, Factor tables, landing table, dead band
+        and step threshold are read).
+    pid : PID
+        The loop's PID (its gains and current range are read; the leak comes with each
+        step).
+    release_bar, fill_limit_bar, dead_zone_bar : float
+        The loop's release pressure, fill limit and dead zone, bar.
+
+    Returns
+    -------
+    ndarray
+        float64, header of ``compound_kernel.N_HEADER`` entries (the ``T_*`` indices of
+        :mod:`~ilc.pressure.compound_kernel`), then the tables.
+
+    Raises
+    ------
+    TypeError
+        For a landing that is not an :class:`identification.hysteresis.LandingTable`.
+    """
+    from identification.hysteresis import LandingTable
+
+    g = pid.gains
+    thr = ff.step_threshold_bar
+    land = ff.landing
+    if land is not None and not isinstance(land, LandingTable):
+        raise TypeError(f"characterisation.landing must be a LandingTable or None, got "
+                        f"{type(land).__name__}")
+    head = [0.0] * K.N_HEADER
+    head[K.T_REF_TAU] = config.reference_time_constant_s
+    head[K.T_RATE_TAU] = config.rate_filter_s
+    head[K.T_HOLD_RATE] = config.hold_rate_bar_s
+    head[K.T_HOLD_DELAY] = config.hold_delay_s
+    head[K.T_STEP_GUARD] = config.step_guard_s
+    head[K.T_RELEASE] = release_bar
+    head[K.T_FILL_LIMIT] = fill_limit_bar
+    head[K.T_DEAD_ZONE] = dead_zone_bar
+    head[K.T_HOLD_KP] = config.hold_kp_a_per_bar
+    head[K.T_HOLD_KI] = config.hold_ki_a_per_bar_s
+    head[K.T_MOVE_KP] = config.move_kp_a_per_bar
+    head[K.T_MOVE_KI] = config.move_ki_a_per_bar_s
+    head[K.T_FILL_KP] = config.fill_kp_a_per_bar
+    head[K.T_FILL_KI] = config.fill_ki_a_per_bar_s
+    head[K.T_FILL_HOLD_DZ] = config.fill_hold_dead_zone_bar
+    head[K.T_DEADBAND] = ff.memory.deadband_bar
+    head[K.T_HAS_THR] = 0.0 if thr is None else 1.0
+    head[K.T_THR] = 0.0 if thr is None else thr
+    head[K.T_HAS_LANDING] = 0.0 if land is None else 1.0
+    head[K.T_MEM_SIZE] = ff.memory.size
+    head[K.T_PID_KD] = g.kd_a_s_per_bar
+    head[K.T_PID_EFS] = g.error_filter_s
+    head[K.T_PID_DFS] = g.derivative_filter_s
+    head[K.T_PID_IMIN] = g.integral_min_a
+    head[K.T_PID_IMAX] = g.integral_max_a
+    head[K.T_PID_BAND] = g.integration_band_bar
+    head[K.T_PID_UMAX] = pid.current_max_a
+    body: list[float] = []
+    for key, part in ((K.T_ASC, _uniform(ff.eol.ascending)),
+                      (K.T_DESC, _uniform(ff.eol.descending)),
+                      (K.T_FMAX, _factor(ff.f_maxima)), (K.T_FMIN, _factor(ff.f_minima))):
+        head[key] = K.N_HEADER + len(body)
+        body.extend(part)
+    head[K.T_LAND] = K.N_HEADER + len(body)
+    if land is not None:
+        sizes = np.asarray(land.sizes_bar, dtype=np.float64).ravel()
+        up = np.asarray(land.f_up, dtype=np.float64).ravel()
+        down = np.asarray(land.f_down, dtype=np.float64).ravel()
+        if not (sizes.size == up.size == down.size and sizes.size > 0):
+            raise ValueError("landing table: sizes, f_up and f_down differ in length")
+        body.extend([float(sizes.size), *sizes.tolist(), *up.tolist(), *down.tolist()])
+    return np.array(head + body, dtype=np.float64)
+
+
+
 class CompoundLoop(_SafeLoop):
     """Compound control (Fig. 10): hysteresis feed-forward current plus PID current.
 
@@ -115,6 +217,10 @@ class CompoundLoop(_SafeLoop):
     crosses the fill limit, and waits ``step_guard_s`` after a step. Gains are scheduled
     (hold / move / fill, see :class:`CompoundConfig`).
 
+    The arithmetic of a step runs compiled (:func:`~ilc.pressure.compound_kernel.compound_step`
+    on a flat state array), bit for bit that of the feed-forward and PID classes it is built
+    from; :attr:`ff` and :attr:`pid` show their state as of the last step.
+
     Parameters
     ----------
     characterisation : ValveCharacterisation
@@ -123,6 +229,12 @@ class CompoundLoop(_SafeLoop):
         Of :class:`HysteresisFeedforward`.
     release_bar, current_max_a : float
         As for the other loops.
+
+    Raises
+    ------
+    TypeError
+        For a ``characterisation.landing`` that is not a
+        :class:`~identification.hysteresis.LandingTable` (nor None).
     """
 
     name = "compound"
@@ -133,64 +245,62 @@ class CompoundLoop(_SafeLoop):
                  current_max_a: float = CURRENT_MAX_A) -> None:
         super().__init__(current_max_a)
         self.config = config
-        self.ff = HysteresisFeedforward(characterisation, deadband_bar=deadband_bar,
-                                        step_threshold_bar=step_threshold_bar,
-                                        release_bar=release_bar, current_max_a=current_max_a)
-        self.pid = PID(config.pid, current_max_a)
+        self._ff = HysteresisFeedforward(characterisation, deadband_bar=deadband_bar,
+                                         step_threshold_bar=step_threshold_bar,
+                                         release_bar=release_bar, current_max_a=current_max_a)
+        self._pid = PID(config.pid, current_max_a)
         self.release_bar = float(release_bar)
         kiss = float(characterisation.kiss_pressure_bar)
         self.fill_limit_bar = kiss + config.fill_margin_bar if math.isfinite(kiss) else -1.0
         width = float(characterisation.hysteresis_width_bar)
         self.dead_zone_bar = config.dead_zone_fraction * (width if math.isfinite(width) else 0.0)
+        self._tables = build_tables(config, self._ff, self._pid, release_bar=self.release_bar,
+                                    fill_limit_bar=self.fill_limit_bar,
+                                    dead_zone_bar=self.dead_zone_bar)
+        self._state = K.initial_state(self._ff.memory.size, self._ff.memory.initial_bar)
+        self._leak_s = config.pid.leak_s
+        self._leak_dt = math.nan
+        self._leak = 1.0
         self._reset()
 
     def _reset(self) -> None:
-        self.ff.reset()
-        self.pid.reset()
-        self._ref = math.nan
-        self._rate = 0.0
-        self._prev_target = math.nan
-        self._since_step = math.inf
-        self._still_s = 0.0
-        self._in_fill = False
+        self._ff.reset()
+        self._pid.reset()
+        K.reset_state(self._state, self._ff.memory.initial_bar)
+
+    @property
+    def ff(self) -> HysteresisFeedforward:
+        """The feed-forward, its state (``f``, ``stepped``, ``switched``, ``memory``) as of
+        the last step: a snapshot of the compiled state, read-only (writes to it are not
+        seen by the loop)."""
+        s = self._state
+        ff = self._ff
+        mem = ff.memory
+        mem.trend = int(s[K.S_TREND])
+        mem.running = float(s[K.S_RUNNING])
+        mem.stack = s[K.S_STACK:K.S_STACK + int(s[K.S_NSTACK])].tolist()
+        ff.f = float(s[K.S_F])
+        ff.stepped = bool(s[K.S_STEPPED])
+        ff.switched = bool(s[K.S_SWITCHED])
+        ff._prev = float(s[K.S_FF_PREV])
+        ff._landed = float(s[K.S_LANDED])
+        ff._landed_f = float(s[K.S_LANDED_F])
+        return ff
+
+    @property
+    def pid(self) -> PID:
+        """The PID, its state (``integral``, ``error``) as of the last step: a snapshot of
+        the compiled state, read-only (writes to it are not seen by the loop)."""
+        s = self._state
+        pid = self._pid
+        pid.integral = float(s[K.S_INTEGRAL])
+        pid.error = float(s[K.S_ERROR])
+        pid._d = float(s[K.S_D])
+        pid._prev = float(s[K.S_PID_PREV])
+        return pid
 
     def _compute(self, target: float, measured: float, dt: float) -> float:
-        cfg = self.config
-        ff = self.ff.feedforward(target)
-        if self._ref != self._ref:
-            self._ref = measured
-            self._prev_target = target
-        a = cfg.reference_time_constant_s / (cfg.reference_time_constant_s + dt)
-        self._ref = a * self._ref + (1.0 - a) * target
-        if self.ff.stepped:
-            self._since_step = 0.0
-        else:
-            b = cfg.rate_filter_s / (cfg.rate_filter_s + dt)
-            self._rate = b * self._rate + (1.0 - b) * (target - self._prev_target) / dt
-        self._prev_target = target
-        if target <= self.release_bar:
-            self.pid.reset()
-            return 0.0
-        in_fill = target < self.fill_limit_bar
-        if self.ff.switched or in_fill != self._in_fill:
-            self.pid.integral = 0.0  # a trim of one branch and region only
-        self._in_fill = in_fill
-        self._since_step += dt
-        self._still_s = self._still_s + dt if abs(self._rate) < cfg.hold_rate_bar_s else 0.0
-        integrate = self._since_step > cfg.step_guard_s
-        dz = self.dead_zone_bar
-        if self._still_s >= cfg.hold_delay_s:
-            if in_fill:  # still, but the piston may be stroking: big errors get the fill P
-                return self.pid.update(self._ref, measured, dt, offset=ff,
-                                       kp=cfg.fill_kp_a_per_bar, ki=cfg.hold_ki_a_per_bar_s,
-                                       dead_zone=dz, p_dead_zone=cfg.fill_hold_dead_zone_bar,
-                                       integrate=integrate)
-            return self.pid.update(self._ref, measured, dt, offset=ff,
-                                   kp=cfg.hold_kp_a_per_bar, ki=cfg.hold_ki_a_per_bar_s,
-                                   dead_zone=dz, integrate=integrate)
-        if in_fill:
-            kp, ki = cfg.fill_kp_a_per_bar, cfg.fill_ki_a_per_bar_s
-        else:
-            kp, ki = cfg.move_kp_a_per_bar, cfg.move_ki_a_per_bar_s
-        return self.pid.update(self._ref, measured, dt, offset=ff, kp=kp, ki=ki,
-                               dead_zone=0.0, p_dead_zone=dz, integrate=integrate)
+        if dt != self._leak_dt:  # exp in Python: the compiled step has no transcendentals
+            self._leak = math.exp(-dt / self._leak_s)
+            self._leak_dt = dt
+        return K.compound_step(self._state, self._tables, target, measured, dt, self._leak)
