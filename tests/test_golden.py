@@ -88,4 +88,5 @@ def test_grid_campaign_matches_golden(tmp_path, temperature, inertia, inner_loop
         if not diffs:
             return
         report.append(f"{d.name}: " + "; ".join(diffs[:10]))
-    raise AssertionError("matches no recorded set:\n" + "\n".join(report))
+    raise AssertionError("matches no recorded set (on a new platform: record one, "
+                         "tests/golden/machine_b/README.md says how):\n" + "\n".join(report))
