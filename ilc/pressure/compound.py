@@ -206,7 +206,6 @@ def build_tables(config: CompoundConfig, ff: HysteresisFeedforward, pid: PID, *,
     return np.array(head + body, dtype=np.float64)
 
 
-
 class CompoundLoop(_SafeLoop):
     """Compound control (Fig. 10): hysteresis feed-forward current plus PID current.
 
@@ -264,8 +263,6 @@ class CompoundLoop(_SafeLoop):
         self._reset()
 
     def _reset(self) -> None:
-        self._ff.reset()
-        self._pid.reset()
         K.reset_state(self._state, self._ff.memory.initial_bar)
 
     @property

@@ -89,11 +89,10 @@ def reset_state(s: np.ndarray, initial_bar: float) -> None:
 
 # ---- compiled parts -------------------------------------------------------------------
 @njit(cache=True, inline="always")
-def _lookup(t, off: int, x: float) -> float:
-    """:class:`~ilc.pressure.tables._Uniform1D` at ``t[off]`` (x0, 1/dx, n, y...)."""
-    u = (x - t[off]) * t[off + 1]
-    n = int(t[off + 2])
-    y = off + 3
+def _uniform(t, grid: int, y: int, n: int, x: float) -> float:
+    """:class:`~ilc.pressure.tables._Uniform1D`: ``t[grid]`` = x0 and ``t[grid + 1]`` = 1/dx
+    of the grid, the ``n`` values from ``t[y]`` on."""
+    u = (x - t[grid]) * t[grid + 1]
     if u <= 0.0:
         return t[y]
     if u >= n - 1:  # int(u) >= n - 1, without the conversion of a huge u
@@ -104,17 +103,15 @@ def _lookup(t, off: int, x: float) -> float:
 
 
 @njit(cache=True, inline="always")
+def _lookup(t, off: int, x: float) -> float:
+    """A uniform table at ``t[off]`` (x0, 1/dx, n, y...)."""
+    return _uniform(t, off, off + 3, int(t[off + 2]), x)
+
+
+@njit(cache=True, inline="always")
 def _row(t, off: int, n_d: int, j: int, x: float) -> float:
-    """Row ``j`` of a Factor table, as :class:`~ilc.pressure.tables._Uniform1D`."""
-    u = (x - t[off]) * t[off + 1]
-    y = off + 4 + int(t[off + 3]) + j * n_d
-    if u <= 0.0:
-        return t[y]
-    if u >= n_d - 1:
-        return t[y + n_d - 1]
-    i = int(u)
-    a = u - i
-    return t[y + i] + a * (t[y + i + 1] - t[y + i])
+    """Row ``j`` of the Factor table at ``t[off]``."""
+    return _uniform(t, off, off + 4 + int(t[off + 3]) + j * n_d, n_d, x)
 
 
 @njit(cache=True, inline="always")
