@@ -6,6 +6,13 @@ controller's learned state (:meth:`ilc.LearningController.state_dict`), with the
 that content and of ``checkpoint.npz`` (the traces, read with ``allow_pickle=False``). A
 checkpoint that fails its checksum, has another schema, or comes from the pickle format of
 version 0.1 is refused with a message; nothing in a checkpoint is ever executed.
+
+Schema 2 (this version writes it; schema 1 is still read) packs the traces: one flat array
+per dtype in ``checkpoint.npz`` and, in the JSON, an index of ``[name, dtype, shape,
+offset]`` per signal. The checkpoint is rewritten after every engagement, and an NPZ member
+costs about 90 us to write whatever its size: one member per signal (schema 1: 27 ms a save
+after a dozen engagements, growing with the campaign) against a few. The JSON is written in
+its canonical (checksummed) form, by the C encoder.
 """
 
 from __future__ import annotations
@@ -25,7 +32,9 @@ from experiments.results import _atomic_write
 from ilc import LearningController
 from plant import BenchConfig
 
-SCHEMA = 1
+SCHEMA = 2
+READS = (1, 2)
+"""Schemas :func:`load` reads (1: one NPZ member per signal)."""
 JSON_NAME = "checkpoint.json"
 NPZ_NAME = "checkpoint.npz"
 NEXT_NPZ_NAME = "checkpoint.next.npz"
@@ -119,8 +128,9 @@ def save(state: CampaignState, out: Path) -> None:
     ``checkpoint.npz``); killed after it, :func:`load` finds the traces the JSON names in
     ``checkpoint.next.npz``.
     """
+    packed, index = pack_traces(state.traces)
     buf = io.BytesIO()
-    np.savez(buf, **state.traces)
+    np.savez(buf, **packed)
     blob = buf.getvalue()
     _atomic_write(out / NEXT_NPZ_NAME, lambda tmp: tmp.write_bytes(blob))
     body = {
@@ -128,12 +138,71 @@ def save(state: CampaignState, out: Path) -> None:
         "feedforward_done": state.feedforward_done, "jerk_limit": state.jerk_limit,
         "meta": _meta_out(state.meta), "bench_state": state.bench_state,
         "rows": _rows_out(state.rows), "controller": state.controller.state_dict(),
-        "models": state.models, "traces_sha256": _sha256(blob),
+        "models": state.models, "traces_index": index, "traces_sha256": _sha256(blob),
     }
-    doc = {"sha256": _sha256(_canonical(body)), "checkpoint": body}
-    text = json.dumps(doc, allow_nan=True, indent=1)
+    canon = _canonical(body)
+    text = '{"sha256": "' + _sha256(canon) + '", "checkpoint": ' + canon.decode() + "}\n"
     _atomic_write(out / JSON_NAME, lambda tmp: tmp.write_text(text))
     os.replace(out / NEXT_NPZ_NAME, out / NPZ_NAME)
+
+
+_PACKABLE = "biufc"
+"""dtype kinds a packed trace may have: bool, integers, floats, complex (never objects)."""
+
+
+def pack_traces(traces: dict[str, np.ndarray]) -> tuple[dict[str, np.ndarray], list[list]]:
+    """The traces as one flat array per dtype and an index of ``[name, dtype, shape,
+    offset]`` (in the order of ``traces``); :func:`unpack_traces` inverts it exactly.
+
+    Raises
+    ------
+    TypeError
+        For a trace that is not numeric (an object array would need pickle).
+    """
+    parts: dict[str, list[np.ndarray]] = {}
+    sizes: dict[str, int] = {}
+    index: list[list] = []
+    names: dict[np.dtype, str] = {}  # dtype.name is slow Python; a few dtypes, many signals
+    for name, value in traces.items():
+        a = np.asarray(value)
+        if a.dtype.kind not in _PACKABLE:
+            raise TypeError(f"trace {name!r} has dtype {a.dtype}: not a numeric signal")
+        if not a.dtype.isnative:
+            a = a.astype(a.dtype.newbyteorder("="))
+        key = names.get(a.dtype)
+        if key is None:
+            key = names[a.dtype] = a.dtype.name
+        off = sizes.get(key, 0)
+        index.append([str(name), key, [int(n) for n in a.shape], off])
+        parts.setdefault(key, []).append(a.reshape(-1))
+        sizes[key] = off + a.size
+    return {k: np.concatenate(v) for k, v in parts.items()}, index
+
+
+def unpack_traces(packed: dict[str, np.ndarray], index: Any) -> dict[str, np.ndarray]:
+    """The traces of :func:`pack_traces`' ``packed`` arrays and ``index``.
+
+    Raises
+    ------
+    ValueError
+        For an index that does not describe the arrays (a damaged or crafted checkpoint).
+    """
+    if not isinstance(index, list):
+        raise ValueError("traces_index is not a list")
+    out: dict[str, np.ndarray] = {}
+    for entry in index:
+        if not (isinstance(entry, list) and len(entry) == 4 and isinstance(entry[0], str)
+                and entry[1] in packed and isinstance(entry[2], list)
+                and all(type(n) is int and n >= 0 for n in entry[2])
+                and type(entry[3]) is int and entry[3] >= 0):
+            raise ValueError(f"bad traces_index entry {entry!r}")
+        name, key, shape, off = entry
+        flat = packed[key]
+        size = math.prod(shape)
+        if flat.ndim != 1 or off + size > flat.size:
+            raise ValueError(f"traces_index entry {name!r} lies outside the packed {key} data")
+        out[name] = flat[off:off + size].reshape(shape).copy()
+    return out
 
 
 def exists(out: Path) -> bool:
@@ -166,9 +235,10 @@ def load(out: Path) -> CampaignState:
     body = doc["checkpoint"]
     if body.get("kind") != KIND:
         raise ValueError(f"{path} is not a clutch-ilc campaign checkpoint")
-    if body.get("schema") != SCHEMA:
-        raise ValueError(f"{path} has checkpoint schema {body.get('schema')!r}; this version "
-                         f"reads schema {SCHEMA}")
+    schema = body.get("schema")
+    if isinstance(schema, bool) or schema not in READS:
+        raise ValueError(f"{path} has checkpoint schema {schema!r}; this version "
+                         f"reads schema {' and '.join(map(str, READS))}")
     if doc.get("sha256") != _sha256(_canonical(body)):
         raise ValueError(f"{path} fails its checksum: the file was changed or damaged")
     npz = out / NPZ_NAME
@@ -189,7 +259,8 @@ def load(out: Path) -> CampaignState:
         raise ValueError(f"{npz} fails its checksum: the file was changed or damaged")
     try:
         with np.load(io.BytesIO(blob), allow_pickle=False) as z:
-            traces = {k: z[k] for k in z.files}
+            arrays = {k: z[k] for k in z.files}
+        traces = arrays if schema == 1 else unpack_traces(arrays, body.get("traces_index"))
         controller = LearningController.from_state_dict(body["controller"])
         state = CampaignState(
             controller=controller, iterations=int(body["iterations"]),

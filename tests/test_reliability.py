@@ -206,7 +206,11 @@ BAD: list = [
                  id="resume-tampered-npz"),
     pytest.param(["campaign", "--resume", "{d}/no_npz"], ["checkpoint.npz", "no such file"],
                  id="resume-missing-npz"),
-    pytest.param(["campaign", "--resume", "{d}/schema2"], ["schema 2"], id="resume-schema"),
+    pytest.param(["campaign", "--resume", "{d}/schema9"], ["schema 9", "reads schema 1 and 2"],
+                 id="resume-schema"),
+    pytest.param(["campaign", "--resume", "{d}/bad_index"], ["unusable checkpoint",
+                                                             "outside the packed"],
+                 id="resume-crafted-trace-index"),
     pytest.param(["campaign", "--resume", "{d}/foreign"],
                  ["not a clutch-ilc campaign checkpoint"], id="resume-foreign-json"),
     pytest.param(["campaign", "--resume", "{d}/not_json"], ["cannot read", "checkpoint.json"],
@@ -448,16 +452,17 @@ def make_table(d: Path, done: Path) -> Path:
     # checkpoints: the pickle of version 0.1 (with a payload), damaged and foreign ones
     (d / "pickled").mkdir()
     (d / "pickled" / "checkpoint.pkl").write_bytes(_payload_pickle(d / "PWNED_pickle"))
-    for name in ("tampered", "tampered_npz", "no_npz", "schema2", "foreign", "not_json",
-                 "os_system"):
+    for name in ("tampered", "tampered_npz", "no_npz", "schema9", "bad_index", "foreign",
+                 "not_json", "os_system"):
         shutil.copytree(done, d / name)
     text = (d / "tampered" / "checkpoint.json").read_text()
-    (d / "tampered" / "checkpoint.json").write_text(text.replace('"done": 1', '"done": 0', 1))
+    (d / "tampered" / "checkpoint.json").write_text(text.replace('"done":1', '"done":0', 1))
     blob = bytearray((d / "tampered_npz" / "checkpoint.npz").read_bytes())
     blob[len(blob) // 2] ^= 0x01
     (d / "tampered_npz" / "checkpoint.npz").write_bytes(bytes(blob))
     (d / "no_npz" / "checkpoint.npz").unlink()
-    _rewrite(d / "schema2", lambda b: b.update(schema=2))
+    _rewrite(d / "schema9", lambda b: b.update(schema=9))
+    _rewrite(d / "bad_index", lambda b: b["traces_index"][-1].__setitem__(3, 10**9))
     _rewrite(d / "foreign", lambda b: b.update(kind="something else"))
     (d / "not_json" / "checkpoint.json").write_bytes(b"\x80\x81 not json")
     _rewrite(d / "os_system", lambda b: b["meta"].update(
