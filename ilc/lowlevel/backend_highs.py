@@ -10,7 +10,8 @@ search, in every engagement once K1* has settled) is first tried against its las
 certificate (one product with A), then re-proved by a presolve-free probe from its own
 last basis (HiGHS keeps no basis after an infeasible solve with presolve on); feasible
 answers always come from the structure's own model. ``warm=False`` solves every LP from
-scratch (presolve on, dual simplex), the floor of the comparison.
+scratch (presolve on, dual simplex), the floor of the comparison. Both price with Devex
+(:func:`_options`; docs/design-notes.md, "Devex pricing").
 """
 
 from __future__ import annotations
@@ -72,6 +73,10 @@ def _options(h, time_limit_s: float, presolve: bool) -> None:
     h.setOptionValue("output_flag", False)
     h.setOptionValue("solver", "simplex")
     h.setOptionValue("simplex_strategy", 1)  # dual simplex
+    # Devex pricing: HiGHS's default (steepest edge) computes the exact edge weights of a
+    # basis that is set, one backward solve per row, ~2 ms of the ~4 ms a warm solve
+    # took here; HiGHS has no unit-weight "quick start" (ERGO-Code/HiGHS discussion #1177)
+    h.setOptionValue("simplex_dual_edge_weight_strategy", 1)
     h.setOptionValue("presolve", "on" if presolve else "off")
     h.setOptionValue("time_limit", float(time_limit_s))
 
