@@ -85,7 +85,15 @@ import numpy as np
 from scipy import linalg, signal
 
 from . import estimator_state
-from .oe_model import ArrayLike, OutputErrorModel, _as_1d_finite, _past, nrmse_fit
+from .oe_model import (
+    POLE_MARGIN,
+    ArrayLike,
+    OutputErrorModel,
+    _as_1d_finite,
+    _past,
+    nrmse_fit,
+    poles_within,
+)
 from .report import UpdateReport
 
 __all__ = ["BatchRecursiveOE", "UpdateReport"]
@@ -100,13 +108,6 @@ _MAX_DAMPING_TRIES = 20
 _MU_GAUSS_NEWTON = 1e-6
 
 OffsetMode = Literal["fixed", "input", "output"]
-
-
-def _max_pole_abs(f: np.ndarray) -> float:
-    """Largest pole magnitude of ``1 + f[0] q^-1 + ...``."""
-    if f.size == 0:
-        return 0.0
-    return float(np.max(np.abs(np.roots(np.concatenate([[1.0], f])))))
 
 
 class BatchRecursiveOE:
@@ -592,7 +593,8 @@ class BatchRecursiveOE:
         problem = None
         if not (np.all(np.isfinite(theta_new)) and np.isfinite(cand_fit)):
             problem = "the estimate is not finite"
-        elif _max_pole_abs(theta_new[self.nb:self.nb + self.nf]) > self.stability_radius:
+        elif not poles_within(theta_new[self.nb:self.nb + self.nf],
+                              self.stability_radius * (1.0 - POLE_MARGIN)):
             problem = "the estimate has a pole outside the stability radius"
         elif prev_model is not None and cand_fit < fit_before - 1e-9:
             problem = (f"the estimate fits the batch worse than the previous model "
@@ -711,7 +713,7 @@ class BatchRecursiveOE:
                 cand = theta + step
                 predicted = float(np.sum(c**2 * (1.0 - (mu / (sv**2 + mu)) ** 2)))
                 ok = bool(np.all(np.isfinite(cand)))
-                if ok and _max_pole_abs(cand[self.nb:nbf]) > radius:
+                if ok and not poles_within(cand[self.nb:nbf], radius * (1.0 - POLE_MARGIN)):
                     # project the step back: poles reflected / pulled inside the radius
                     shortened += 1
                     cand = cand.copy()

@@ -77,7 +77,7 @@ from scipy import signal
 
 from . import export
 
-__all__ = ["OutputErrorModel", "nrmse_fit"]
+__all__ = ["OutputErrorModel", "nrmse_fit", "poles_within"]
 
 ArrayLike = float | Sequence[float] | np.ndarray
 
@@ -119,6 +119,40 @@ def nrmse_fit(y: ArrayLike, yhat: ArrayLike) -> float | np.ndarray:
     with np.errstate(divide="ignore", invalid="ignore"):
         fit = np.where(den > 0, 100.0 * (1.0 - num / np.where(den > 0, den, 1.0)), np.nan)
     return float(fit) if y_arr.ndim == 1 else fit
+
+
+POLE_MARGIN = 1e-12
+"""Relative margin of the stability checks (``poles_within(f, radius * (1 - POLE_MARGIN))``):
+the step-down test and ``np.roots`` can disagree by rounding for a pole at the radius; one
+this close counts as outside, so a model that passes has ``max |poles| <= radius`` by
+``np.roots`` too."""
+
+
+def poles_within(f: ArrayLike, radius: float = 1.0) -> bool:
+    """Whether every root of ``z^n + f[0] z^(n-1) + ... + f[n-1]`` (the poles of ``1 / F``)
+    lies strictly inside ``|z| < radius``, without computing the roots.
+
+    The Schur-Cohn step-down recursion on ``F(radius z)``: the polynomial's reflection
+    coefficients all lie in (-1, 1) exactly when its roots lie inside the unit circle. A few
+    dozen float operations for the orders of these models, against ~100 us for
+    ``np.roots`` (an eigenvalue problem); the estimator asks it of every candidate step.
+    Empty ``f``: True (no poles); a non-finite coefficient: False.
+    """
+    r = float(radius)
+    a = [1.0]
+    scale = 1.0
+    for v in f:
+        scale /= r
+        a.append(float(v) * scale)
+    n = len(a) - 1
+    while n > 0:
+        k = a[n]
+        if not abs(k) < 1.0:  # NaN too
+            return False
+        d = 1.0 - k * k
+        a = [(a[i] - k * a[n - i]) / d for i in range(n)]
+        n -= 1
+    return True
 
 
 def _as_1d_finite(x: Any, name: str, *, allow_empty: bool = False) -> np.ndarray:
@@ -483,9 +517,9 @@ class OutputErrorModel:
         """
         if not (0.0 < radius <= 1.0):
             raise ValueError(f"radius must be in (0, 1], got {radius!r}")
-        p = self.poles
-        if p.size == 0 or np.max(np.abs(p)) <= radius:
+        if poles_within(self._f, radius * (1.0 - POLE_MARGIN)):
             return self
+        p = self.poles
         mag = np.abs(p)
         q = np.where(mag > 1.0, 1.0 / np.conj(p), p)
         mag_q = np.abs(q)

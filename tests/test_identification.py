@@ -612,3 +612,36 @@ def _identification_sources():
 def test_sources_cite_papers_by_title_not_by_path():
     for path in _identification_sources():
         assert "../shared" not in path.read_text(), path.name
+
+
+def test_poles_within_agrees_with_the_roots():
+    """The Schur-Cohn test gives np.roots' verdict on 6000 random polynomials of orders
+    1-5 whose largest pole is not within 1e-9 of the radius, at three radii."""
+    from identification.oe_model import poles_within
+
+    rng = np.random.default_rng(7)
+    checked = {True: 0, False: 0}
+    for _ in range(2000):
+        n = int(rng.integers(1, 6))
+        # poles around the unit circle: real pairs and complex pairs, then the polynomial
+        mags = rng.uniform(0.2, 1.3, n)
+        angs = rng.uniform(0, np.pi, n)
+        roots = []
+        while len(roots) < n:
+            i = len(roots)
+            if n - len(roots) >= 2 and rng.random() < 0.5:
+                z = mags[i] * np.exp(1j * angs[i])
+                roots += [z, np.conj(z)]
+            else:
+                roots.append(mags[i] * (1 if rng.random() < 0.5 else -1))
+        f = np.real(np.poly(roots))[1:]
+        top = np.max(np.abs(np.roots(np.concatenate([[1.0], f]))))
+        for radius in (0.999, 0.9, 1.0):
+            if abs(top - radius) < 1e-9:
+                continue
+            want = bool(top < radius)
+            assert poles_within(f, radius) is want, (roots, radius)
+            checked[want] += 1
+    assert min(checked.values()) > 1500  # both verdicts well represented
+    assert poles_within([], 0.5) and not poles_within([np.nan], 1.0)
+    assert not poles_within([-1.0], 1.0)  # a pole on the circle is not inside
