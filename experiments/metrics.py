@@ -35,7 +35,7 @@ import math
 import numpy as np
 from scipy import signal
 
-from ilc.speeds import JERK_FILTER_HZ, lowpass, output_jerk_rad_s3
+from ilc.speeds import JERK_FILTER_HZ, butter2, lowpass, output_jerk_rad_s3
 from plant.interface import Engagement, normalized_slip
 
 SYNC_SLIP = 0.01
@@ -72,7 +72,7 @@ def jerk_rad_s3(e: Engagement, cutoff_hz: float = JERK_FILTER_HZ) -> np.ndarray:
     dt = float(tr.t[1] - tr.t[0])
     alpha = np.asarray(tr.accel_out_rad_s2, dtype=float)
     if cutoff_hz and cutoff_hz < 0.5 / dt:
-        b, a = signal.butter(2, cutoff_hz, fs=1.0 / dt)
+        b, a = butter2(float(cutoff_hz), 1.0 / dt)
         # the output is at rest before the engagement: pad with its initial value
         alpha = signal.filtfilt(b, a, alpha, padtype="constant",
                                 padlen=min(300, alpha.size - 1))

@@ -13,6 +13,7 @@ s, rad/s.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 
 import numpy as np
@@ -109,6 +110,17 @@ def condition_measurement(m: Measurement) -> Measurement:
     return dataclasses.replace(m, **changes) if changes else m
 
 
+@functools.lru_cache(maxsize=16)
+def butter2(cutoff_hz: float, fs_hz: float) -> tuple[np.ndarray, np.ndarray]:
+    """``(b, a)`` of the 2nd-order Butterworth low pass at ``cutoff_hz`` for a sampling rate
+    of ``fs_hz`` (``scipy.signal.butter``), cached and read-only: designing it takes about
+    0.7 ms, more than filtering an engagement's record with it."""
+    b, a = signal.butter(2, cutoff_hz, fs=fs_hz)
+    b.flags.writeable = False
+    a.flags.writeable = False
+    return b, a
+
+
 def lowpass(x: np.ndarray, dt_s: float, cutoff_hz: float = JERK_FILTER_HZ) -> np.ndarray:
     """Zero-phase 2nd-order Butterworth low pass of a uniformly sampled signal.
 
@@ -119,7 +131,7 @@ def lowpass(x: np.ndarray, dt_s: float, cutoff_hz: float = JERK_FILTER_HZ) -> np
     x = np.asarray(x, dtype=float)
     if not cutoff_hz or cutoff_hz >= 0.5 / dt_s or x.size < 3:
         return x
-    b, a = signal.butter(2, cutoff_hz, fs=1.0 / dt_s)
+    b, a = butter2(float(cutoff_hz), 1.0 / dt_s)
     n = max(int(round(PAD_S / dt_s)), 3)
     m = max(int(round(0.02 / dt_s)), 1)
     xp = np.concatenate([np.full(n, np.median(x[:m])), x, np.full(n, np.median(x[-m:]))])
