@@ -69,6 +69,7 @@ deviations, ``u - u_offset`` to ``y - y_offset``.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping, Sequence
 from typing import Any
 
@@ -136,9 +137,12 @@ def poles_within(f: ArrayLike, radius: float = 1.0) -> bool:
     coefficients all lie in (-1, 1) exactly when its roots lie inside the unit circle. A few
     dozen float operations for the orders of these models, against ~100 us for
     ``np.roots`` (an eigenvalue problem); the estimator asks it of every candidate step.
-    Empty ``f``: True (no poles); a non-finite coefficient: False.
+    Empty ``f``: True (no poles); a non-finite coefficient: False. ValueError for a radius
+    that is not a positive finite number.
     """
     r = float(radius)
+    if not (math.isfinite(r) and r > 0.0):
+        raise ValueError(f"radius must be a positive finite number, got {radius!r}")
     a = [1.0]
     scale = 1.0
     for v in f:

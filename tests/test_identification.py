@@ -645,3 +645,6 @@ def test_poles_within_agrees_with_the_roots():
     assert min(checked.values()) > 1500  # both verdicts well represented
     assert poles_within([], 0.5) and not poles_within([np.nan], 1.0)
     assert not poles_within([-1.0], 1.0)  # a pole on the circle is not inside
+    for bad in (0.0, -0.5, np.nan):
+        with pytest.raises(ValueError, match="radius"):
+            poles_within([0.5], bad)
