@@ -588,3 +588,58 @@ def test_compiled_landing_is_numpys_interp():
 def test_compound_rejects_a_landing_it_cannot_compile(char):
     with pytest.raises(TypeError, match="LandingTable"):
         CompoundLoop(dataclasses.replace(char, landing=lambda step: 0.5))
+
+
+# the compiled PID-alone step against the Python it replaced
+class _PythonPIDLoop(_SafeLoop):
+    """``PIDLoop`` before its step was compiled: the reference, bit for bit."""
+
+    name = "pid-reference"
+
+    def __init__(self, gains=PID_ONLY_GAINS, *, release_bar=RELEASE_BAR,
+                 current_max_a=CURRENT_MAX_A):
+        super().__init__(current_max_a)
+        self.pid = PID(gains, current_max_a)
+        self.release_bar = float(release_bar)
+
+    def _reset(self):
+        self.pid.reset()
+
+    def _compute(self, target, measured, dt):
+        if target <= self.release_bar:
+            self.pid.reset()
+            return 0.0
+        return self.pid.update(target, measured, dt)
+
+
+@pytest.mark.parametrize("variant", range(3))
+def test_compiled_pid_loop_is_bit_for_bit_the_python_one(variant, caplog):
+    """6000 steps of the target mix (releases, steps, ramps, reversals, NaN inputs, odd
+    time steps; a reset midway): currents and PID state equal with ``==``, for the PID-alone
+    gains, gains with a leak band, a dead zone and a derivative, and another range."""
+    kw = {}
+    if variant == 1:
+        kw = dict(gains=dataclasses.replace(PIDGains(), kd_a_s_per_bar=0.002,
+                                            integration_band_bar=0.3,
+                                            error_dead_zone_bar=0.01))
+    if variant == 2:
+        kw = dict(gains=dataclasses.replace(PID_ONLY_GAINS, integral_max_a=0.7),
+                  current_max_a=0.9, release_bar=0.2)
+    ref, new = _PythonPIDLoop(**kw), PIDLoop(**kw)
+    target, meas, dts = _target_mix(np.random.default_rng(10 + variant), 6000)
+    with caplog.at_level(logging.ERROR, logger="ilc.pressure"):
+        for loop in (ref, new):
+            loop.reset()
+        clamped = 0
+        for k in range(target.size):
+            if k == 4000:
+                ref.reset()
+                new.reset()
+            u_ref = ref.step(target[k], meas[k], dts[k])
+            u_new = new.step(target[k], meas[k], dts[k])
+            assert u_new == u_ref, (k, u_new, u_ref)
+            clamped += u_new in (0.0, new.current_max_a)
+            pid = new.pid
+            assert pid.integral == ref.pid.integral and pid.error == ref.pid.error, k
+    assert new.faults == ref.faults > 0
+    assert 0 < clamped < target.size  # both the clamps and the linear range were visited

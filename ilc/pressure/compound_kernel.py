@@ -87,6 +87,29 @@ def reset_state(s: np.ndarray, initial_bar: float) -> None:
     s[S_PID_PREV] = math.nan
 
 
+def pid_tables(gains, current_max_a: float) -> np.ndarray:
+    """A table array holding the ``T_PID_*`` settings of ``gains`` (a
+    :class:`~ilc.pressure.pid.PIDGains`) and the current range ``current_max_a`` (A): the
+    tables of :func:`pid_loop_step`."""
+    t = np.zeros(N_HEADER)
+    t[T_PID_KD] = gains.kd_a_s_per_bar
+    t[T_PID_EFS] = gains.error_filter_s
+    t[T_PID_DFS] = gains.derivative_filter_s
+    t[T_PID_IMIN] = gains.integral_min_a
+    t[T_PID_IMAX] = gains.integral_max_a
+    t[T_PID_BAND] = gains.integration_band_bar
+    t[T_PID_UMAX] = float(current_max_a)
+    return t
+
+
+def pid_reset_state(s: np.ndarray) -> None:
+    """:meth:`ilc.pressure.pid.PID.reset` on the PID entries of a state array, in place."""
+    s[S_INTEGRAL] = 0.0
+    s[S_ERROR] = 0.0
+    s[S_D] = 0.0
+    s[S_PID_PREV] = math.nan
+
+
 # ---- compiled parts -------------------------------------------------------------------
 @njit(cache=True, inline="always")
 def _uniform(t, grid: int, y: int, n: int, x: float) -> float:
@@ -354,3 +377,21 @@ def compound_step(s: np.ndarray, t: np.ndarray, target: float, measured: float, 
         kp = t[T_MOVE_KP]
         ki = t[T_MOVE_KI]
     return _pid_update(s, t, ref, measured, dt, ff, kp, ki, 0.0, dz, True, integrate, leak)
+
+
+@njit(cache=True)
+def pid_loop_step(s: np.ndarray, t: np.ndarray, target: float, measured: float, dt: float,
+                  leak: float, release: float, kp: float, ki: float,
+                  dead_zone: float) -> float:
+    """One step of :meth:`ilc.pressure.pid.PIDLoop._compute`, in place on ``s`` (its PID
+    entries, :func:`pid_reset_state`; tables of :func:`pid_tables`).
+
+    ``target`` and ``measured`` in bar, ``dt`` in s, ``leak`` = exp(-dt / leak_s),
+    ``release`` the release pressure (bar, at or below it: reset and 0 A), ``kp`` (A/bar),
+    ``ki`` (A/(bar s)) and ``dead_zone`` (bar) the gains; returns the current, A.
+    """
+    if target <= release:
+        _pid_reset(s)
+        return 0.0
+    return _pid_update(s, t, target, measured, dt, 0.0, kp, ki, dead_zone, 0.0, False, True,
+                       leak)

@@ -15,6 +15,9 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numpy as np
+
+from ilc.pressure import compound_kernel as K
 from ilc.pressure.base import CURRENT_MAX_A, RELEASE_BAR, _SafeLoop
 
 
@@ -152,21 +155,51 @@ PID_ONLY_GAINS = PIDGains(kp_a_per_bar=0.06, ki_a_per_bar_s=5.0, error_filter_s=
 
 
 class PIDLoop(_SafeLoop):
-    """PID alone (no hysteresis compensation), closed on the measured pressure."""
+    """PID alone (no hysteresis compensation), closed on the measured pressure.
+
+    The step runs compiled (:func:`~ilc.pressure.compound_kernel.pid_loop_step`, the
+    arithmetic of :meth:`PID.update` in the same order; the leak factor computed here with
+    :func:`math.exp`): the loop runs once per 1 kHz sample, and as Python it cost more
+    than the bench's own step. :attr:`pid` is a snapshot of its state.
+    """
 
     name = "pid"
 
     def __init__(self, gains: PIDGains = PID_ONLY_GAINS, *, release_bar: float = RELEASE_BAR,
                  current_max_a: float = CURRENT_MAX_A) -> None:
         super().__init__(current_max_a)
-        self.pid = PID(gains, current_max_a)
+        self._pid = PID(gains, current_max_a)
         self.release_bar = float(release_bar)
+        self._tables = K.pid_tables(gains, self.current_max_a)
+        self._state = np.zeros(K.S_STACK)
+        K.pid_reset_state(self._state)
+        self._leak_dt = math.nan
+        self._leak = 1.0
+
+    @property
+    def gains(self) -> PIDGains:
+        """The PID's gains and limits."""
+        return self._pid.gains
+
+    @property
+    def pid(self) -> PID:
+        """The PID, its state (``integral``, ``error``) as of the last step: a snapshot of
+        the compiled state, read-only (writes to it are not seen by the loop)."""
+        s, pid = self._state, self._pid
+        pid.integral = float(s[K.S_INTEGRAL])
+        pid.error = float(s[K.S_ERROR])
+        pid._d = float(s[K.S_D])
+        pid._prev = float(s[K.S_PID_PREV])
+        return pid
 
     def _reset(self) -> None:
-        self.pid.reset()
+        K.pid_reset_state(self._state)
 
     def _compute(self, target: float, measured: float, dt: float) -> float:
-        if target <= self.release_bar:
-            self.pid.reset()
-            return 0.0
-        return self.pid.update(target, measured, dt)
+        g = self._pid.gains
+        if dt != self._leak_dt:  # exp in Python: the compiled step has no transcendentals
+            self._leak = math.exp(-dt / g.leak_s)
+            self._leak_dt = dt
+        return K.pid_loop_step(self._state, self._tables, target, measured, dt, self._leak,
+                               self.release_bar, g.kp_a_per_bar, g.ki_a_per_bar_s,
+                               g.error_dead_zone_bar)
