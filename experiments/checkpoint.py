@@ -10,9 +10,9 @@ version 0.1 is refused with a message; nothing in a checkpoint is ever executed.
 Schema 2 (this version writes it; schema 1 is still read) packs the traces: one flat array
 per dtype in ``checkpoint.npz`` and, in the JSON, an index of ``[name, dtype, shape,
 offset]`` per signal. The checkpoint is rewritten after every engagement, and an NPZ member
-costs about 90 us to write whatever its size: one member per signal (schema 1: 27 ms a save
-after a dozen engagements, growing with the campaign) against a few. The JSON is written in
-its canonical (checksummed) form, by the C encoder.
+has a fixed cost whatever its size, so a few members instead of one per signal; the JSON
+is written in its canonical (checksummed) form, by the C encoder (docs/design-notes.md,
+"Per-engagement overhead").
 """
 
 from __future__ import annotations
