@@ -22,7 +22,7 @@ import numpy as np
 from ilc.pressure import compound_kernel as K
 from ilc.pressure.base import CURRENT_MAX_A, RELEASE_BAR, _SafeLoop
 from ilc.pressure.feedforward import HysteresisFeedforward
-from ilc.pressure.pid import PID, PIDGains
+from ilc.pressure.pid import PID, PIDGains, pid_from_state
 
 if TYPE_CHECKING:  # pragma: no cover - typing only
     from identification.hysteresis import ValveCharacterisation
@@ -161,7 +161,7 @@ def build_tables(config: CompoundConfig, ff: HysteresisFeedforward, pid: PID, *,
     if land is not None and not isinstance(land, LandingTable):
         raise TypeError(f"characterisation.landing must be a LandingTable or None, got "
                         f"{type(land).__name__}")
-    head = [0.0] * K.N_HEADER
+    head = K.pid_tables(g, pid.current_max_a).tolist()  # the T_PID_* entries, zeros else
     head[K.T_REF_TAU] = config.reference_time_constant_s
     head[K.T_RATE_TAU] = config.rate_filter_s
     head[K.T_HOLD_RATE] = config.hold_rate_bar_s
@@ -182,13 +182,6 @@ def build_tables(config: CompoundConfig, ff: HysteresisFeedforward, pid: PID, *,
     head[K.T_THR] = 0.0 if thr is None else thr
     head[K.T_HAS_LANDING] = 0.0 if land is None else 1.0
     head[K.T_MEM_SIZE] = ff.memory.size
-    head[K.T_PID_KD] = g.kd_a_s_per_bar
-    head[K.T_PID_EFS] = g.error_filter_s
-    head[K.T_PID_DFS] = g.derivative_filter_s
-    head[K.T_PID_IMIN] = g.integral_min_a
-    head[K.T_PID_IMAX] = g.integral_max_a
-    head[K.T_PID_BAND] = g.integration_band_bar
-    head[K.T_PID_UMAX] = pid.current_max_a
     body: list[float] = []
     for key, part in ((K.T_ASC, _uniform(ff.eol.ascending)),
                       (K.T_DESC, _uniform(ff.eol.descending)),
@@ -288,13 +281,7 @@ class CompoundLoop(_SafeLoop):
     def pid(self) -> PID:
         """The PID, its state (``integral``, ``error``) as of the last step: a snapshot of
         the compiled state, read-only (writes to it are not seen by the loop)."""
-        s = self._state
-        pid = self._pid
-        pid.integral = float(s[K.S_INTEGRAL])
-        pid.error = float(s[K.S_ERROR])
-        pid._d = float(s[K.S_D])
-        pid._prev = float(s[K.S_PID_PREV])
-        return pid
+        return pid_from_state(self._pid, self._state)
 
     def _compute(self, target: float, measured: float, dt: float) -> float:
         if dt != self._leak_dt:  # exp in Python: the compiled step has no transcendentals

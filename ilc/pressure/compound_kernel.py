@@ -102,14 +102,6 @@ def pid_tables(gains, current_max_a: float) -> np.ndarray:
     return t
 
 
-def pid_reset_state(s: np.ndarray) -> None:
-    """:meth:`ilc.pressure.pid.PID.reset` on the PID entries of a state array, in place."""
-    s[S_INTEGRAL] = 0.0
-    s[S_ERROR] = 0.0
-    s[S_D] = 0.0
-    s[S_PID_PREV] = math.nan
-
-
 # ---- compiled parts -------------------------------------------------------------------
 @njit(cache=True, inline="always")
 def _uniform(t, grid: int, y: int, n: int, x: float) -> float:
@@ -260,7 +252,8 @@ def _dead_zone(e: float, dz: float) -> float:
 
 
 @njit(cache=True, inline="always")
-def _pid_reset(s) -> None:
+def pid_reset_state(s) -> None:
+    """:meth:`ilc.pressure.pid.PID.reset` on the PID entries of a state array, in place."""
     s[S_INTEGRAL] = 0.0
     s[S_ERROR] = 0.0
     s[S_D] = 0.0
@@ -353,7 +346,7 @@ def compound_step(s: np.ndarray, t: np.ndarray, target: float, measured: float, 
         s[S_RATE] = b * s[S_RATE] + (1.0 - b) * (target - s[S_PREV_TARGET]) / dt
     s[S_PREV_TARGET] = target
     if target <= release:
-        _pid_reset(s)
+        pid_reset_state(s)
         return 0.0
     in_fill = target < t[T_FILL_LIMIT]
     if s[S_SWITCHED] != 0.0 or in_fill != (s[S_IN_FILL] != 0.0):
@@ -391,7 +384,7 @@ def pid_loop_step(s: np.ndarray, t: np.ndarray, target: float, measured: float, 
     ``ki`` (A/(bar s)) and ``dead_zone`` (bar) the gains; returns the current, A.
     """
     if target <= release:
-        _pid_reset(s)
+        pid_reset_state(s)
         return 0.0
     return _pid_update(s, t, target, measured, dt, 0.0, kp, ki, dead_zone, 0.0, False, True,
                        leak)

@@ -154,6 +154,17 @@ PID_ONLY_GAINS = PIDGains(kp_a_per_bar=0.06, ki_a_per_bar_s=5.0, error_filter_s=
 """PID alone: without a feed-forward the integral must carry the whole current."""
 
 
+def pid_from_state(pid: PID, s: np.ndarray) -> PID:
+    """``pid`` with its state (integral, filters) set from the PID entries of a compiled
+    loop's state array ``s`` (:mod:`~ilc.pressure.compound_kernel`): the read-only
+    snapshot the compiled loops show as their ``pid``."""
+    pid.integral = float(s[K.S_INTEGRAL])
+    pid.error = float(s[K.S_ERROR])
+    pid._d = float(s[K.S_D])
+    pid._prev = float(s[K.S_PID_PREV])
+    return pid
+
+
 class PIDLoop(_SafeLoop):
     """PID alone (no hysteresis compensation), closed on the measured pressure.
 
@@ -185,12 +196,7 @@ class PIDLoop(_SafeLoop):
     def pid(self) -> PID:
         """The PID, its state (``integral``, ``error``) as of the last step: a snapshot of
         the compiled state, read-only (writes to it are not seen by the loop)."""
-        s, pid = self._state, self._pid
-        pid.integral = float(s[K.S_INTEGRAL])
-        pid.error = float(s[K.S_ERROR])
-        pid._d = float(s[K.S_D])
-        pid._prev = float(s[K.S_PID_PREV])
-        return pid
+        return pid_from_state(self._pid, self._state)
 
     def _reset(self) -> None:
         K.pid_reset_state(self._state)
