@@ -258,18 +258,41 @@ def _commit(state: CampaignState, bench: Bench, out: Path | None) -> None:
 
 
 # ---- the simulated bench of a campaign ------------------------------------------------------
-def simulated_bench(config: BenchConfig, *, seed: int = 0, inner_loop: str = DEFAULT_INNER_LOOP
-                    ) -> Bench:
-    """The simulated bench of a campaign: ``config`` with the named inner pressure loop."""
-    from experiments.valve import make_pressure_loop
+def simulated_bench(config: BenchConfig, *, seed: int = 0, inner_loop: str = DEFAULT_INNER_LOOP,
+                    command_kind: str = "pressure") -> Bench:
+    """The simulated bench of a campaign: ``config`` with the named inner pressure loop.
 
-    loop = make_pressure_loop(inner_loop, config) if inner_loop != "none" else None
-    return make_bench(config, seed=seed, pressure_loop=loop)
+    With ``inner_loop="none"`` the bench takes the valve current. A controller that plans
+    in bar (``command_kind="pressure"``, the default) then reaches it through the valve's
+    measured static characteristic (:class:`ilc.valve_map.CurrentCommandBench`, the valve
+    test run on this bench first); one that plans the current itself
+    (``command_kind="current"``, the paper's literal model) drives it directly.
+    """
+    from experiments.valve import make_pressure_loop, valve_characterisation
+
+    if inner_loop != "none":
+        return make_bench(config, seed=seed, pressure_loop=make_pressure_loop(inner_loop, config))
+    bench = make_bench(config, seed=seed)
+    if command_kind == "current":
+        return bench
+    from ilc.valve_map import CurrentCommandBench, StaticValveMap
+
+    char = valve_characterisation(config)
+    return CurrentCommandBench(bench, StaticValveMap(
+        char, current_max_a=config.valve_current_max_a))
 
 
 def command_kind(inner_loop: str) -> str:
-    """The command a controller sends with this inner loop: a current without one."""
-    return "current" if inner_loop == "none" else "pressure"
+    """The command the default controller plans with this inner loop: a pressure (bar).
+
+    Without an inner loop (``"none"``) the plan reaches the valve as a current through the
+    valve's static map (:func:`simulated_bench`); a controller configured for
+    ``command_kind="current"`` plans the current itself. ``ValueError`` for an unknown loop.
+    """
+    from ilc.pressure import loop_needs_characterisation
+
+    loop_needs_characterisation(inner_loop)  # ValueError for an unknown name
+    return "pressure"
 
 
 def new_campaign(*, iterations: int, temperature_c: float, inertia_kgm2: float, seed: int,
@@ -277,16 +300,21 @@ def new_campaign(*, iterations: int, temperature_c: float, inertia_kgm2: float, 
                  inner_loop: str = DEFAULT_INNER_LOOP) -> tuple[Bench, CampaignState]:
     """A campaign on the simulated bench: the bench and a fresh state from the poor start."""
     from ilc.presets import default
+    from ilc.valve_map import CurrentCommandBench
 
     if iterations < 1:
         raise ValueError(f"iterations must be >= 1, got {iterations}")
     cfg = (bench_config or BenchConfig()).replace(temperature_c=temperature_c,
                                                   inertia_kgm2=inertia_kgm2)
     ctl_cfg = controller_config or default(command_kind(inner_loop))
-    bench = simulated_bench(cfg, seed=seed, inner_loop=inner_loop)
+    bench = simulated_bench(cfg, seed=seed, inner_loop=inner_loop,
+                            command_kind=ctl_cfg.command_kind)
     meta = {"temperature_c": cfg.temperature_c, "inertia_kgm2": cfg.inertia_kgm2,
             "seed": seed, "inner_loop": inner_loop, "bench": "simulated",
             "bench_config": cfg}
+    if isinstance(bench, CurrentCommandBench):
+        meta["command_sent"] = "current"
+        meta["valve_map"] = bench.valve_map.table()
     return bench, CampaignState(controller=LearningController(ctl_cfg), iterations=iterations,
                                 meta=meta)
 
@@ -299,7 +327,8 @@ def resume(out: Path) -> tuple[Bench, CampaignState]:
     if not isinstance(cfg, BenchConfig):
         raise ValueError(f"{out}: the checkpoint is not of a simulated-bench campaign")
     bench = simulated_bench(cfg, seed=int(m.get("seed", 0)),
-                            inner_loop=m.get("inner_loop", DEFAULT_INNER_LOOP))
+                            inner_loop=m.get("inner_loop", DEFAULT_INNER_LOOP),
+                            command_kind=state.controller.config.command_kind)
     if state.bench_state is not None:
         bench.set_state(state.bench_state)
     return bench, state
@@ -418,6 +447,7 @@ def summary(state: CampaignState, validation=None) -> dict:
         "converged_iteration_measured": conv_m,
         "final_gamma": last["gamma"], "final_inverse_gamma": 1.0 / last["gamma"],
         "inverse_gamma_unit": inverse_gamma_unit(cfg), "final_p1_bar": last["p1_bar"],
+        "command_sent": m.get("command_sent", cfg.command_kind),
         "final_pressure_validation_fit_pct": val.get("pressure_validation_fit_pct"),
         "final_slip_validation_fit_pct": val.get("slip_validation_fit_pct"),
         "seed": m.get("seed"), "inner_loop": m.get("inner_loop"),
@@ -633,8 +663,8 @@ def campaign_from_args(args) -> tuple[Bench, CampaignState]:
     kind = command_kind(inner)
     bench_values: dict = {}
     ctl_cfg = default(kind)
-    if args.config is not None:
-        bench_values, ctl_cfg = load_config(args.config, kind)
+    if args.config is not None:  # without an inner loop the file may pick either kind
+        bench_values, ctl_cfg = load_config(args.config, None if inner == "none" else kind)
     if args.solver is not None:
         ctl_cfg = ctl_cfg.replace(solver=ctl_cfg.solver.replace(solver=args.solver,
                                                                 path="auto"))
@@ -720,9 +750,12 @@ def format_summary(state: CampaignState, out: Path) -> str:
                 f"{m.get('command_kind')} command -> {out}")
     else:
         t, j = m.get("temperature_c"), m.get("inertia_kgm2")
+        mapped = (" (a valve current through its static map)"
+                  if m.get("command_sent") == "current" and cfg.command_kind == "pressure"
+                  else "")
         head = (f"clutch-ilc campaign: {'?' if t is None else f'{t:g}'} C, "
                 f"{'?' if j is None else f'{j:g}'} kg m2, inner loop {m.get('inner_loop')}, "
-                f"seed {m.get('seed')}, {cfg.command_kind} command -> {out}")
+                f"seed {m.get('seed')}, {cfg.command_kind} command{mapped} -> {out}")
     n = s["iterations"]
     lines = [head, f"iteration 0 is the feed-forward engagement (ff), iterations 1-{n} the "
                    f"optimised ones: {s['engagements']} engagements"]
@@ -754,6 +787,9 @@ def format_summary(state: CampaignState, out: Path) -> str:
             val = key(row) if callable(key) else row.get(key)
             cells.append(f"{_int(val):>{w}}" if d is None else _num(val, w, d))
         lines.append(" ".join(cells))
+    sent = (", sent to the valve as a current through its measured static map"
+            if state.meta.get("command_sent") == "current" and cfg.command_kind == "pressure"
+            else "")
     legend = (
         "t_eng: engagement time, from the first command until the slip stays below 0.01; "
         "jerk: max |d alpha/dt| of the load (10 Hz); _m: the same from the sensors; "
@@ -762,7 +798,7 @@ def format_summary(state: CampaignState, out: Path) -> str:
         "samples); 1/gamma: the piston-model gain; p1: the transition pressure; solve: LP "
         "time; p_fit, s_fit: fit of the LP's predicted pressure and slip on the engagement; "
         "p_val, s_val: fit of the models of the previous engagement on this one "
-        f"(out-of-sample). Command in {command_unit(cfg)}; the files: iterations.csv, "
+        f"(out-of-sample). Command in {command_unit(cfg)}{sent}; the files: iterations.csv, "
         "summary.json, models.json, results.mat, config.toml (README: Result files).")
     lines += textwrap.wrap(legend, 100)
     sensors = "" if truth else " (from the sensors: this bench has no truth)"

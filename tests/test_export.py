@@ -242,7 +242,11 @@ def test_current_command_campaign_reruns_from_its_config(tmp_path):
     assert main(["campaign", "--iterations", "1", "--inner-loop", "none", "--seed", "2",
                  "--out", str(first), "--quiet", "--no-plots"]) == 0
     doc = json.loads((first / "models.json").read_text())
-    assert doc["command_unit"] == "A"
+    # the models' input is the plan in bar; the valve received its current through the map
+    assert doc["command_unit"] == "bar" and doc["command_sent"] == "current"
+    vmap = doc["valve_map"]
+    assert vmap["current_a"][0] == 0.0 and max(vmap["current_a"]) <= 1.2
+    assert np.all(np.diff(vmap["current_a"]) >= 0.0) and len(vmap["pressure_bar"]) > 100
     again = tmp_path / "b"
     assert main(["campaign", "--config", str(first / "config.toml"), "--out", str(again),
                  "--quiet", "--no-plots"]) == 0

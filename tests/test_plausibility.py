@@ -52,7 +52,8 @@ def _commands(kind: str) -> list[np.ndarray]:
 
 
 def _bench(cfg: BenchConfig, kind: str, seed: int = 0):
-    return simulated_bench(cfg, seed=seed, inner_loop="compound" if kind == "pressure" else "none")
+    return simulated_bench(cfg, seed=seed, inner_loop="compound" if kind == "pressure" else "none",
+                           command_kind=kind)
 
 
 def _check(e, previous=None, **kw) -> PlausibilityReport:
