@@ -325,6 +325,9 @@ def results_mat_content(state: Any, v: CampaignValidation) -> dict[str, Any]:
         "clutch_ilc_version": package_version() or "unknown",
         "git_commit": git_commit() or "none", "command_kind": cfg.command_kind,
         "command_unit": command_unit(cfg), "inverse_gamma_unit": inverse_gamma_unit(cfg),
+        "command_sent": state.meta.get("command_sent", cfg.command_kind),
+        "command_sent_unit": "A" if state.meta.get("command_sent") == "current"
+        else command_unit(cfg),
         "sample_time_s": cfg.sample_time_s, "iterations": float(state.done),
         "engagements": float(len(state.rows)),
         "notes": "itNN: engagement NN (it00 the feed-forward one). models: after learning "

@@ -247,6 +247,9 @@ def test_current_command_campaign_reruns_from_its_config(tmp_path):
     vmap = doc["valve_map"]
     assert vmap["current_a"][0] == 0.0 and max(vmap["current_a"]) <= 1.2
     assert np.all(np.diff(vmap["current_a"]) >= 0.0) and len(vmap["pressure_bar"]) > 100
+    mat = _mat(first)
+    assert mat["info"].command_unit == "bar" and mat["info"].command_sent_unit == "A"
+    assert 0.0 < mat["it01"].command.max() <= 1.2           # the current sent, A
     again = tmp_path / "b"
     assert main(["campaign", "--config", str(first / "config.toml"), "--out", str(again),
                  "--quiet", "--no-plots"]) == 0
