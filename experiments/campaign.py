@@ -264,8 +264,10 @@ def simulated_bench(config: BenchConfig, *, seed: int = 0, inner_loop: str = DEF
 
     With ``inner_loop="none"`` the bench takes the valve current. A controller that plans
     in bar (``command_kind="pressure"``, the default) then reaches it through the valve's
-    measured static characteristic (:class:`ilc.valve_map.CurrentCommandBench`, the valve
-    test run on this bench first); one that plans the current itself
+    measured hysteresis, compensated open loop at the command rate
+    (:class:`ilc.current_command.CurrentCommandBench` with the
+    :class:`~ilc.pressure.HysteresisFeedforward` of the valve test run on this bench
+    first); one that plans the current itself
     (``command_kind="current"``, the paper's literal model) drives it directly.
     """
     from experiments.valve import make_pressure_loop, valve_characterisation
@@ -275,10 +277,11 @@ def simulated_bench(config: BenchConfig, *, seed: int = 0, inner_loop: str = DEF
     bench = make_bench(config, seed=seed)
     if command_kind == "current":
         return bench
-    from ilc.valve_map import CurrentCommandBench, StaticValveMap
+    from ilc.current_command import CurrentCommandBench
+    from ilc.pressure import HysteresisFeedforward
 
     char = valve_characterisation(config)
-    return CurrentCommandBench(bench, StaticValveMap(
+    return CurrentCommandBench(bench, HysteresisFeedforward(
         char, current_max_a=config.valve_current_max_a))
 
 
@@ -286,7 +289,7 @@ def command_kind(inner_loop: str) -> str:
     """The command the default controller plans with this inner loop: a pressure (bar).
 
     Without an inner loop (``"none"``) the plan reaches the valve as a current through the
-    valve's static map (:func:`simulated_bench`); a controller configured for
+    valve's open-loop hysteresis compensation (:func:`simulated_bench`); a controller configured for
     ``command_kind="current"`` plans the current itself. ``ValueError`` for an unknown loop.
     """
     from ilc.pressure import loop_needs_characterisation
@@ -299,8 +302,9 @@ def new_campaign(*, iterations: int, temperature_c: float, inertia_kgm2: float, 
                  bench_config: BenchConfig | None = None, controller_config=None,
                  inner_loop: str = DEFAULT_INNER_LOOP) -> tuple[Bench, CampaignState]:
     """A campaign on the simulated bench: the bench and a fresh state from the poor start."""
+    from experiments.valve import valve_characterisation
+    from ilc.current_command import CurrentCommandBench
     from ilc.presets import default
-    from ilc.valve_map import CurrentCommandBench
 
     if iterations < 1:
         raise ValueError(f"iterations must be >= 1, got {iterations}")
@@ -314,7 +318,9 @@ def new_campaign(*, iterations: int, temperature_c: float, inertia_kgm2: float, 
             "bench_config": cfg}
     if isinstance(bench, CurrentCommandBench):
         meta["command_sent"] = "current"
-        meta["valve_map"] = bench.valve_map.table()
+        meta["valve_compensator"] = {
+            "name": bench.compensator.name,
+            "characterisation": valve_characterisation(cfg).summary()}
     return bench, CampaignState(controller=LearningController(ctl_cfg), iterations=iterations,
                                 meta=meta)
 
@@ -750,7 +756,7 @@ def format_summary(state: CampaignState, out: Path) -> str:
                 f"{m.get('command_kind')} command -> {out}")
     else:
         t, j = m.get("temperature_c"), m.get("inertia_kgm2")
-        mapped = (" (a valve current through its static map)"
+        mapped = (" (a valve current, its hysteresis compensated open loop)"
                   if m.get("command_sent") == "current" and cfg.command_kind == "pressure"
                   else "")
         head = (f"clutch-ilc campaign: {'?' if t is None else f'{t:g}'} C, "
@@ -787,7 +793,7 @@ def format_summary(state: CampaignState, out: Path) -> str:
             val = key(row) if callable(key) else row.get(key)
             cells.append(f"{_int(val):>{w}}" if d is None else _num(val, w, d))
         lines.append(" ".join(cells))
-    sent = (", sent to the valve as a current through its measured static map"
+    sent = (", sent to the valve as a current, its hysteresis compensated open loop"
             if state.meta.get("command_sent") == "current" and cfg.command_kind == "pressure"
             else "")
     legend = (

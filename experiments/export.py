@@ -203,9 +203,10 @@ def models_document(state: Any, v: CampaignValidation) -> dict[str, Any]:
     dict
         ``kind``, ``format`` (1), ``clutch_ilc_version``, ``git_commit``, ``command_kind``,
         ``command_unit`` (the models' input), ``command_sent`` (what the bench received:
-        ``"current"`` where the plan went through the valve's static map, which is then
-        ``valve_map``, :meth:`ilc.valve_map.StaticValveMap.table`: the Hammerstein pressure
-        model's input nonlinearity), ``inverse_gamma_unit``, ``sample_time_s``, ``conventions`` (the
+        ``"current"`` where the plan went through the valve's open-loop hysteresis
+        compensation, which is then ``valve_compensator``: its ``name`` and the valve test's
+        ``characterisation`` summary, the pressure model's input nonlinearity),
+        ``inverse_gamma_unit``, ``sample_time_s``, ``conventions`` (the
         model equation and the meaning of the fits, as text), ``iterations`` (one entry per
         engagement: ``iteration``, ``engagement`` ("feed-forward" or "optimised"),
         ``gamma``, ``inverse_gamma``, ``p1_bar``, ``k1``, ``lp_samples``, ``switch_index``,
@@ -238,8 +239,8 @@ def models_document(state: Any, v: CampaignValidation) -> dict[str, Any]:
         })
     unit = command_unit(cfg)
     extra = {}
-    if state.meta.get("valve_map") is not None:
-        extra["valve_map"] = state.meta["valve_map"]
+    if state.meta.get("valve_compensator") is not None:
+        extra["valve_compensator"] = state.meta["valve_compensator"]
     return {
         "kind": MODELS_KIND, "format": MODELS_FORMAT, "clutch_ilc_version": package_version(),
         "git_commit": git_commit(), "command_kind": cfg.command_kind, "command_unit": unit,

@@ -244,9 +244,8 @@ def test_current_command_campaign_reruns_from_its_config(tmp_path):
     doc = json.loads((first / "models.json").read_text())
     # the models' input is the plan in bar; the valve received its current through the map
     assert doc["command_unit"] == "bar" and doc["command_sent"] == "current"
-    vmap = doc["valve_map"]
-    assert vmap["current_a"][0] == 0.0 and max(vmap["current_a"]) <= 1.2
-    assert np.all(np.diff(vmap["current_a"]) >= 0.0) and len(vmap["pressure_bar"]) > 100
+    comp = doc["valve_compensator"]
+    assert comp["name"] == "ff" and 0.0 < comp["characterisation"]["dead_zone_current_a"] < 0.5
     mat = _mat(first)
     assert mat["info"].command_unit == "bar" and mat["info"].command_sent_unit == "A"
     assert 0.0 < mat["it01"].command.max() <= 1.2           # the current sent, A

@@ -1,0 +1,85 @@
+"""The paper's current command, its valve hysteresis compensated open loop
+(``ilc.current_command``).
+
+The wrapped bench must give, sample for sample, the engagement of a bench whose 1 kHz
+inner loop is the same open-loop compensator, refuse what it cannot send, and make the
+paper's current command (``--inner-loop none``) learn: with the valve's measured
+hysteresis ahead of the linear models the pressure fit is that of a pressure command, not
+the 20-45 % of a model linear in the current.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from experiments.campaign import converged_iteration, new_campaign, run_campaign, simulated_bench
+from experiments.valve import valve_characterisation
+from ilc.current_command import CurrentCommandBench
+from ilc.presets import default
+from ilc.pressure import HysteresisFeedforward, StaticInverseLoop
+from plant import BenchConfig, make_bench
+
+
+@pytest.fixture(scope="module")
+def char():
+    return valve_characterisation(BenchConfig())
+
+
+# a fill pulse, a drop to a holding level, a ramp with small reversals, the clamp, a release
+PLAN = np.concatenate([np.full(10, 8.0), np.full(8, 2.6), np.linspace(2.6, 9.0, 40),
+                       9.0 + 0.3 * np.sin(np.arange(30) / 2.0), np.full(60, 12.0),
+                       np.zeros(5)])
+
+
+@pytest.mark.parametrize("loop", [HysteresisFeedforward, StaticInverseLoop])
+def test_command_rate_compensation_is_the_1khz_loop(char, loop):
+    """Stepped once per 10 ms plan sample, an open-loop compensator gives the engagement a
+    bench with it as its 1 kHz inner loop gives (same seed: same noise draws)."""
+    wrapped = CurrentCommandBench(make_bench(BenchConfig(), seed=5), loop(char))
+    looped = make_bench(BenchConfig(), seed=5, pressure_loop=loop(char))
+    a = wrapped.engage(PLAN, 0.01, kind="pressure")
+    b = looped.engage(PLAN, 0.01, kind="pressure")
+    assert a.kind == "current" and 0.0 <= a.command.min() and a.command.max() <= 1.2
+    assert a.command[-1] == 0.0 and a.command[0] > 0.0     # released: 0 A; filling: current
+    for name in ("pressure_bar", "speed_in_rad_s", "speed_out_rad_s", "current_a"):
+        assert np.array_equal(getattr(a.measurement, name), getattr(b.measurement, name)), name
+    assert wrapped.sample_time == looped.sample_time       # the rest is the bench's
+
+
+def test_bench_refuses_what_it_cannot_send(char):
+    wrapped = CurrentCommandBench(make_bench(BenchConfig(), seed=5), HysteresisFeedforward(char))
+    with pytest.raises(ValueError, match="pressure plan"):
+        wrapped.engage(PLAN, 0.01, kind="current")
+    with pytest.raises(ValueError, match="NaN"):
+        wrapped.engage(np.array([1.0, np.nan]), 0.01, kind="pressure")
+    with pytest.raises(ValueError, match="leaves"):
+        wrapped.engage(np.array([1.0, 25.0]), 0.01, kind="pressure")
+    with pytest.raises(ValueError, match="pressure_max_bar"):
+        CurrentCommandBench(wrapped.bench, wrapped.compensator, pressure_max_bar=-1.0)
+
+
+def test_campaign_wiring():
+    cfg = BenchConfig()
+    bench = simulated_bench(cfg, inner_loop="none")
+    assert isinstance(bench, CurrentCommandBench) and bench.compensator.name == "ff"
+    literal = simulated_bench(cfg, inner_loop="none", command_kind="current")
+    assert not isinstance(literal, CurrentCommandBench)    # the paper's model, linear in A
+    bench, state = new_campaign(iterations=1, temperature_c=40.0, inertia_kgm2=8.4, seed=0,
+                                inner_loop="none", controller_config=default("current"))
+    assert state.controller.config.command_kind == "current"
+    assert not isinstance(bench, CurrentCommandBench) and "command_sent" not in state.meta
+
+
+def test_current_command_learns():
+    """40 C / 8.4 kg m2, the paper's current command: converged by iteration 10 within the
+    jerk limit, and the pressure model fits as it does under a pressure command."""
+    bench, state = new_campaign(iterations=10, temperature_c=40.0, inertia_kgm2=8.4, seed=0,
+                                inner_loop="none")
+    state = run_campaign(bench, state=state, plots=False)
+    rows = state.rows
+    conv = converged_iteration(rows)
+    assert conv is not None and conv <= 10
+    assert all(r["max_abs_jerk"] <= state.jerk_limit for r in rows[conv:])
+    assert 0.8 < rows[-1]["engagement_time_s"] < 1.2
+    assert np.median([r["pressure_fit_pct"] for r in rows[4:]]) > 70.0
