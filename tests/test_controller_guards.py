@@ -170,3 +170,19 @@ def test_an_lp_infeasible_for_an_impossible_kiss_point_says_so(caplog):
     assert plan.fallback and plan.used is None
     msg = [r.getMessage() for r in caplog.records if "repeating the feed-forward" in r.getMessage()]
     assert msg and "outside the pressure bounds [0, 20] bar" in msg[-1], msg
+
+
+def test_a_stalling_lp_does_not_end_the_learning():
+    """70 C / 28.6 kg m2, campaign seed 7: HiGHS stalled on the first plan's LP at K1=100
+    (Devex pricing with presolve) until its 5 s limit, and its accumulating clock then
+    answered every later LP of the campaign with "time limit": the feed-forward engagement
+    was repeated twelve times. Retried without presolve, the first plan is the LP's."""
+    from experiments.campaign import new_campaign
+
+    bench, state = new_campaign(iterations=1, temperature_c=70.0, inertia_kgm2=28.6, seed=7)
+    ctl = state.controller
+    plan = ctl.feedforward_plan()
+    ctl.initialise(plan, bench.engage(plan.command, ctl.sample_time_s, kind="pressure")
+                   .measurement)
+    first = ctl.plan()
+    assert not first.fallback and first.result.status == "optimal"

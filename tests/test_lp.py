@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import itertools
+import time
 
 import numpy as np
 import pytest
@@ -321,3 +322,45 @@ def test_a_new_k1_starts_from_its_neighbours_basis():
     assert warm.objective == pytest.approx(cold.objective, rel=1e-8)
     assert inst.max_violation(warm.x) <= 1e-6
     assert warm.iterations < cold.iterations / 5
+
+
+# -------------------------------------------------------------------------------------------
+# HiGHS's time limit: per LP, and a stalled run retried without presolve
+# -------------------------------------------------------------------------------------------
+def test_the_time_limit_is_per_lp_not_per_instance():
+    """HiGHS 1.x measures ``time_limit`` on a clock that accumulates over an instance's
+    runs; the backend limits each LP, so a limit far below the sum of many solves on one
+    instance (0.6 s of cold solves on the reused instance against a 0.2 s limit) never
+    trips."""
+    inst = _instance(40)
+    backend = HighsBackend(time_limit_s=0.2, warm=False)
+    t0 = time.perf_counter()
+    outs = []
+    while time.perf_counter() - t0 < 0.6:  # three times the limit in total, one instance
+        outs.append(backend.solve(inst))
+    assert {o.status for o in outs} == {OPTIMAL}
+
+
+def test_a_stalled_presolved_lp_is_solved_again_without_presolve(monkeypatch):
+    """Where the run with presolve ends without an answer (here it is made to hit the time
+    limit), the LP is solved again from scratch with presolve off: the cold optimum."""
+    import ilc.lowlevel.backend_highs as bh
+
+    inst = _instance(40)
+    want = HighsBackend(warm=False).solve(inst)
+    original = bh._run
+    calls = []
+
+    def run(inst_, h, t0, limit_s):
+        presolve = h.getOptionValue("presolve")[1]  # (status, value)
+        calls.append(presolve)
+        if presolve == "on":
+            return bh.LPOutcome(bh.TIME_LIMIT, message="stalled (made to)")
+        return original(inst_, h, t0, limit_s)
+
+    monkeypatch.setattr(bh, "_run", run)
+    for warm in (True, False):
+        calls.clear()
+        out = HighsBackend(warm=warm).solve(inst)
+        assert out.status == OPTIMAL and calls == ["on", "off"]
+        assert out.objective == pytest.approx(want.objective, rel=1e-8)

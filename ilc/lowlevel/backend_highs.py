@@ -16,6 +16,7 @@ scratch (presolve on, dual simplex), the floor of the comparison. Both price wit
 
 from __future__ import annotations
 
+import logging
 import os
 import sys
 import time
@@ -42,6 +43,8 @@ _STATUS: dict[str, str] = {
 }
 
 _BANNER_SHOWN = False
+
+log = logging.getLogger("ilc")
 
 
 def new_highs():
@@ -119,8 +122,23 @@ def _dual_ray(h, n_row: int) -> np.ndarray | None:
     return ray if ray is not None and ray.shape == (n_row,) else None
 
 
-def _run(inst: LPInstance, h, t0: float) -> LPOutcome:
+STALL_S = 1.0
+"""Time limit of a first attempt with presolve, s: about seven times the slowest whole plan
+(every LP of a bisection, cold) in the held-out sweep's campaigns (0.15 s). HiGHS can
+stall on an infeasible LP of these with Devex pricing and presolve (5 s without an answer
+on one LP at 70 C / 28.6 kg m2, campaign seed 7) where presolve off answers in 15 ms."""
+
+
+def _run(inst: LPInstance, h, t0: float, limit_s: float) -> LPOutcome:
+    """Run ``h`` on the loaded ``inst`` for at most ``limit_s`` seconds.
+
+    HiGHS 1.x measures ``time_limit`` on a clock that accumulates over an instance's runs
+    (ERGO-Code/HiGHS#1331, #1477): an instance that once ran long would answer every later
+    LP with "time limit" at once. The limit is therefore set from the clock's reading
+    before each run.
+    """
     try:
+        h.setOptionValue("time_limit", float(h.getRunTime()) + float(limit_s))
         h.run()
     except Exception as exc:  # noqa: BLE001 - any solver failure becomes a status
         return LPOutcome(SOLVER_ERROR, time_s=time.perf_counter() - t0, message=str(exc))
@@ -179,6 +197,10 @@ class HighsBackend:
         self._slots: dict[int, _Slot] = {}
         self._cold = None
 
+    def _first_limit(self) -> float:
+        """Time limit of a run with presolve, after which it is retried without, s."""
+        return min(self.time_limit_s, STALL_S)
+
     def clear(self) -> None:
         """Forget every model and basis."""
         self._slots.clear()
@@ -191,12 +213,15 @@ class HighsBackend:
             if self._cold is None:
                 self._cold = new_highs()
             out = LPOutcome(SOLVER_ERROR)
-            for presolve in (True, False):  # presolve off if postsolve fails (see below)
+            for presolve in (True, False):  # presolve off if it fails or stalls (below)
                 _options(self._cold, self.time_limit_s, presolve=presolve)
                 _pass(inst, self._cold)
-                out = _run(inst, self._cold, t0)
-                if out.status != SOLVER_ERROR:
+                out = _run(inst, self._cold, t0, self._first_limit() if presolve
+                           else self.time_limit_s)
+                if out.status not in (SOLVER_ERROR, TIME_LIMIT):
                     break
+                log.info("HiGHS: %s with presolve at K1=%d; solving with presolve off",
+                         out.status, inst.structure.k1)
             return out
         key = id(inst.structure)
         slot = self._slots.get(key)
@@ -220,7 +245,7 @@ class HighsBackend:
             # the last one only), and the answer must be the one without the probe, bit for
             # bit
             _pass(slot.replay, h)
-            _run(slot.replay, h, t0)
+            _run(slot.replay, h, t0, self.time_limit_s)
             slot.replay = None
         _pass(inst, h)
         warm = slot.basis is not None
@@ -229,16 +254,19 @@ class HighsBackend:
         elif not slot.solved:
             warm = slot.tainted = self._start_from_neighbour(slot, inst, h)
         slot.solved = True
-        out = _run(inst, h, t0)
-        if out.status == SOLVER_ERROR:
+        out = _run(inst, h, t0, self._first_limit())
+        if out.status in (SOLVER_ERROR, TIME_LIMIT):
             # HiGHS can fail on these ill-conditioned LPs (near-integrating slip models): a
             # restart from an old basis, or presolve followed by a postsolve that leaves the
-            # original LP infeasible, ends with the model status kNotset. Solve again from
-            # scratch on a fresh instance with presolve off.
+            # original LP infeasible, ends with the model status kNotset; with Devex pricing
+            # and presolve it can also stall (STALL_S). Solve again from scratch on a fresh
+            # instance with presolve off.
+            log.info("HiGHS: %s at K1=%d; solving again from scratch with presolve off",
+                     out.status, inst.structure.k1)
             slot.highs = h = new_highs()
             _options(h, self.time_limit_s, presolve=False)
             _pass(inst, h)
-            out = _run(inst, h, t0)
+            out = _run(inst, h, t0, self.time_limit_s)
         basis = h.getBasis()
         slot.basis = basis if (basis.valid and out.status in (OPTIMAL, INFEASIBLE)) else None
         slot.infeasible = out.status == INFEASIBLE
@@ -312,7 +340,7 @@ class HighsBackend:
         _pass(inst, h)
         if slot.probe_basis is not None:
             h.setBasis(slot.probe_basis)
-        out = _run(inst, h, t0)
+        out = _run(inst, h, t0, self.time_limit_s)
         basis = h.getBasis()
         slot.probe_basis = basis if basis.valid and out.status == INFEASIBLE else None
         if out.status != INFEASIBLE:
