@@ -218,7 +218,7 @@ class HighsBackend:
                 _pass(inst, self._cold)
                 out = _run(inst, self._cold, t0, self._first_limit() if presolve
                            else self.time_limit_s)
-                if out.status not in (SOLVER_ERROR, TIME_LIMIT):
+                if out.status not in (SOLVER_ERROR, TIME_LIMIT) or not presolve:
                     break
                 log.info("HiGHS: %s with presolve at K1=%d; solving with presolve off",
                          out.status, inst.structure.k1)
