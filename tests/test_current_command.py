@@ -83,3 +83,33 @@ def test_current_command_learns():
     assert all(r["max_abs_jerk"] <= state.jerk_limit for r in rows[conv:])
     assert 0.8 < rows[-1]["engagement_time_s"] < 1.2
     assert np.median([r["pressure_fit_pct"] for r in rows[4:]]) > 70.0
+
+
+def test_a_current_command_campaign_resumes_with_the_same_numbers(tmp_path):
+    """Stopped after engagement 1 and resumed from its checkpoint (the bench, its valve
+    test and its compensator rebuilt), the campaign gives the uninterrupted numbers."""
+    from experiments.campaign import resume
+
+    class Stop(Exception):
+        pass
+
+    def stop_after_1(done, total, row):
+        if done == 1:
+            raise Stop
+
+    def numbers(rows):
+        return [repr((r["engagement_time_s"], r["max_abs_jerk"], r["gamma"], r["p1_bar"],
+                      r["k1"])) for r in rows]  # repr: NaN equals NaN, bit for bit
+
+    bench, state = new_campaign(iterations=3, temperature_c=40.0, inertia_kgm2=8.4, seed=0,
+                                inner_loop="none")
+    full = run_campaign(bench, state=state, plots=False)
+    bench, state = new_campaign(iterations=3, temperature_c=40.0, inertia_kgm2=8.4, seed=0,
+                                inner_loop="none")
+    with pytest.raises(Stop):
+        run_campaign(bench, state=state, out=tmp_path, plots=False, progress=stop_after_1)
+    bench, state = resume(tmp_path)
+    assert isinstance(bench, CurrentCommandBench) and state.done == 1
+    again = run_campaign(bench, state=state, out=tmp_path, plots=False)
+    assert numbers(again.rows) == numbers(full.rows)
+    assert again.meta["command_sent"] == "current"
