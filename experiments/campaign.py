@@ -416,7 +416,7 @@ def summary(state: CampaignState, validation=None) -> dict:
     the campaign's :func:`~experiments.validation.validate_campaign`, where the caller has
     it already (computed here otherwise).
     """
-    from experiments.export import git_commit, inverse_gamma_unit, package_version
+    from experiments.export import command_sent, git_commit, inverse_gamma_unit, package_version
     from experiments.validation import validate_campaign, validation_columns
 
     src = "truth" if has_truth(state) else "sensors"
@@ -453,7 +453,7 @@ def summary(state: CampaignState, validation=None) -> dict:
         "converged_iteration_measured": conv_m,
         "final_gamma": last["gamma"], "final_inverse_gamma": 1.0 / last["gamma"],
         "inverse_gamma_unit": inverse_gamma_unit(cfg), "final_p1_bar": last["p1_bar"],
-        "command_sent": m.get("command_sent", cfg.command_kind),
+        "command_sent": command_sent(state),
         "final_pressure_validation_fit_pct": val.get("pressure_validation_fit_pct"),
         "final_slip_validation_fit_pct": val.get("slip_validation_fit_pct"),
         "seed": m.get("seed"), "inner_loop": m.get("inner_loop"),
@@ -736,7 +736,7 @@ def format_summary(state: CampaignState, out: Path) -> str:
     out-of-sample: ``p_val``, ``s_val``). The last lines give the convergence (the rule of
     :func:`converged_iteration`) by the true and by the measured figures.
     """
-    from experiments.export import command_unit, inverse_gamma_unit
+    from experiments.export import command_unit, compensated, inverse_gamma_unit
     from experiments.validation import validate_campaign, validation_columns
 
     v = validate_campaign(state)
@@ -756,9 +756,8 @@ def format_summary(state: CampaignState, out: Path) -> str:
                 f"{m.get('command_kind')} command -> {out}")
     else:
         t, j = m.get("temperature_c"), m.get("inertia_kgm2")
-        mapped = (" (a valve current, its hysteresis compensated open loop)"
-                  if m.get("command_sent") == "current" and cfg.command_kind == "pressure"
-                  else "")
+        mapped = " (a valve current, its hysteresis compensated open loop)" \
+            if compensated(state) else ""
         head = (f"clutch-ilc campaign: {'?' if t is None else f'{t:g}'} C, "
                 f"{'?' if j is None else f'{j:g}'} kg m2, inner loop {m.get('inner_loop')}, "
                 f"seed {m.get('seed')}, {cfg.command_kind} command{mapped} -> {out}")
@@ -793,9 +792,8 @@ def format_summary(state: CampaignState, out: Path) -> str:
             val = key(row) if callable(key) else row.get(key)
             cells.append(f"{_int(val):>{w}}" if d is None else _num(val, w, d))
         lines.append(" ".join(cells))
-    sent = (", sent to the valve as a current, its hysteresis compensated open loop"
-            if state.meta.get("command_sent") == "current" and cfg.command_kind == "pressure"
-            else "")
+    sent = ", sent to the valve as a current, its hysteresis compensated open loop" \
+        if compensated(state) else ""
     legend = (
         "t_eng: engagement time, from the first command until the slip stays below 0.01; "
         "jerk: max |d alpha/dt| of the load (10 Hz); _m: the same from the sensors; "

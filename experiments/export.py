@@ -123,6 +123,18 @@ def command_unit(config: Any) -> str:
     return "bar" if config.command_kind == "pressure" else "A"
 
 
+def command_sent(state: Any) -> str:
+    """What the bench received: ``"current"`` where a pressure plan reached the valve through
+    its open-loop hysteresis compensation (``--inner-loop none``), else the controller's
+    command kind."""
+    return state.meta.get("command_sent", state.controller.config.command_kind)
+
+
+def compensated(state: Any) -> bool:
+    """Whether the controller planned a pressure that the bench sent as a valve current."""
+    return command_sent(state) == "current" and state.controller.config.command_kind == "pressure"
+
+
 def inverse_gamma_unit(config: Any) -> str:
     """Unit of 1/gamma: bar for a pressure-driven piston model or a pressure command, else A.
 
@@ -244,7 +256,7 @@ def models_document(state: Any, v: CampaignValidation) -> dict[str, Any]:
     return {
         "kind": MODELS_KIND, "format": MODELS_FORMAT, "clutch_ilc_version": package_version(),
         "git_commit": git_commit(), "command_kind": cfg.command_kind, "command_unit": unit,
-        "command_sent": state.meta.get("command_sent", cfg.command_kind), **extra,
+        "command_sent": command_sent(state), **extra,
         "inverse_gamma_unit": inverse_gamma_unit(cfg), "sample_time_s": cfg.sample_time_s,
         "conventions": {
             "iterations": "iteration 0 is the feed-forward engagement, 1..N the optimised "
@@ -326,9 +338,8 @@ def results_mat_content(state: Any, v: CampaignValidation) -> dict[str, Any]:
         "clutch_ilc_version": package_version() or "unknown",
         "git_commit": git_commit() or "none", "command_kind": cfg.command_kind,
         "command_unit": command_unit(cfg), "inverse_gamma_unit": inverse_gamma_unit(cfg),
-        "command_sent": state.meta.get("command_sent", cfg.command_kind),
-        "command_sent_unit": "A" if state.meta.get("command_sent") == "current"
-        else command_unit(cfg),
+        "command_sent": command_sent(state),
+        "command_sent_unit": "A" if command_sent(state) == "current" else command_unit(cfg),
         "sample_time_s": cfg.sample_time_s, "iterations": float(state.done),
         "engagements": float(len(state.rows)),
         "notes": "itNN: engagement NN (it00 the feed-forward one). models: after learning "

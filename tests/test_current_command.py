@@ -69,6 +69,8 @@ def test_campaign_wiring():
                                 inner_loop="none", controller_config=default("current"))
     assert state.controller.config.command_kind == "current"
     assert not isinstance(bench, CurrentCommandBench) and "command_sent" not in state.meta
+    from experiments.export import command_sent, compensated
+    assert command_sent(state) == "current" and not compensated(state)  # A, planned as A
 
 
 def test_current_command_learns():
@@ -83,6 +85,14 @@ def test_current_command_learns():
     assert all(r["max_abs_jerk"] <= state.jerk_limit for r in rows[conv:])
     assert 0.8 < rows[-1]["engagement_time_s"] < 1.2
     assert np.median([r["pressure_fit_pct"] for r in rows[4:]]) > 70.0
+    # the files and the summary say the plan (bar) reached the valve as a current
+    from pathlib import Path
+
+    from experiments.campaign import format_summary, summary
+    from experiments.export import command_unit, compensated
+    assert compensated(state) and summary(state)["command_sent"] == "current"
+    assert command_unit(state.controller.config) == "bar"
+    assert "hysteresis compensated open loop" in format_summary(state, Path("out"))
 
 
 def test_a_current_command_campaign_resumes_with_the_same_numbers(tmp_path):

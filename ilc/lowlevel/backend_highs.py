@@ -72,7 +72,8 @@ def new_highs():
     return h
 
 
-def _options(h, time_limit_s: float, presolve: bool) -> None:
+def _options(h, presolve: bool) -> None:
+    """The options of every instance; the time limit is set per run (:func:`_run`)."""
     h.setOptionValue("output_flag", False)
     h.setOptionValue("solver", "simplex")
     h.setOptionValue("simplex_strategy", 1)  # dual simplex
@@ -81,7 +82,6 @@ def _options(h, time_limit_s: float, presolve: bool) -> None:
     # took here; HiGHS has no unit-weight "quick start" (ERGO-Code/HiGHS discussion #1177)
     h.setOptionValue("simplex_dual_edge_weight_strategy", 1)
     h.setOptionValue("presolve", "on" if presolve else "off")
-    h.setOptionValue("time_limit", float(time_limit_s))
 
 
 def _pass(inst: LPInstance, h) -> None:
@@ -214,7 +214,7 @@ class HighsBackend:
                 self._cold = new_highs()
             out = LPOutcome(SOLVER_ERROR)
             for presolve in (True, False):  # presolve off if it fails or stalls (below)
-                _options(self._cold, self.time_limit_s, presolve=presolve)
+                _options(self._cold, presolve=presolve)
                 _pass(inst, self._cold)
                 out = _run(inst, self._cold, t0, self._first_limit() if presolve
                            else self.time_limit_s)
@@ -227,7 +227,7 @@ class HighsBackend:
         slot = self._slots.get(key)
         if slot is None:
             slot = _Slot(new_highs(), structure=inst.structure)
-            _options(slot.highs, self.time_limit_s, presolve=True)
+            _options(slot.highs, presolve=True)
             self._slots[key] = slot
         if slot.infeasible and slot.ray is not None and inst.proves_infeasible(slot.ray):
             if slot.basis is None:
@@ -264,7 +264,7 @@ class HighsBackend:
             log.info("HiGHS: %s at K1=%d; solving again from scratch with presolve off",
                      out.status, inst.structure.k1)
             slot.highs = h = new_highs()
-            _options(h, self.time_limit_s, presolve=False)
+            _options(h, presolve=False)
             _pass(inst, h)
             out = _run(inst, h, t0, self.time_limit_s)
         basis = h.getBasis()
@@ -288,7 +288,7 @@ class HighsBackend:
         resumed campaign, whose caches start empty, gives the same numbers)."""
         self._slots.pop(id(inst.structure), None)
         slot = _Slot(new_highs(), structure=inst.structure, solved=True)
-        _options(slot.highs, self.time_limit_s, presolve=True)
+        _options(slot.highs, presolve=True)
         self._slots[id(inst.structure)] = slot
         return self.solve(inst)
 
@@ -335,7 +335,7 @@ class HighsBackend:
         """
         if slot.probe is None:
             slot.probe = new_highs()
-            _options(slot.probe, self.time_limit_s, presolve=False)
+            _options(slot.probe, presolve=False)
         h = slot.probe
         _pass(inst, h)
         if slot.probe_basis is not None:
