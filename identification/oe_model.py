@@ -159,6 +159,24 @@ def poles_within(f: ArrayLike, radius: float = 1.0) -> bool:
     return True
 
 
+def stabilized_f(f: np.ndarray, radius: float) -> np.ndarray:
+    """The denominator ``f`` (without its leading 1) with its poles moved within ``radius``.
+
+    Poles outside the unit circle are reflected to ``1 / conj(p)``, poles still beyond
+    ``radius`` pulled radially just inside it (``radius (1 - 1e-9)``, so that recomputed
+    roots stay within it despite rounding). The arithmetic of
+    :meth:`OutputErrorModel.stabilized`, which calls it, for a finite, non-empty ``f``; the
+    estimator calls it on every projected step without building a model.
+    """
+    p = np.roots(np.concatenate([[1.0], f])).astype(complex)
+    mag = np.abs(p)
+    q = np.where(mag > 1.0, 1.0 / np.conj(p), p)
+    mag_q = np.abs(q)
+    target = radius * (1.0 - 1e-9)
+    q = np.where(mag_q > target, q * (target / np.maximum(mag_q, 1e-300)), q)
+    return np.real(np.poly(q))[1:]
+
+
 def _as_1d_finite(x: Any, name: str, *, allow_empty: bool = False) -> np.ndarray:
     """``x`` as a 1-D float array; ValueError naming ``name`` if it is not finite or not 1-D."""
     arr = np.asarray(x, dtype=float)
@@ -523,15 +541,7 @@ class OutputErrorModel:
             raise ValueError(f"radius must be in (0, 1], got {radius!r}")
         if poles_within(self._f, radius * (1.0 - POLE_MARGIN)):
             return self
-        p = self.poles
-        mag = np.abs(p)
-        q = np.where(mag > 1.0, 1.0 / np.conj(p), p)
-        mag_q = np.abs(q)
-        # pull just inside the radius so that recomputed roots stay within it despite rounding
-        target = radius * (1.0 - 1e-9)
-        q = np.where(mag_q > target, q * (target / np.maximum(mag_q, 1e-300)), q)
-        f_new = np.real(np.poly(q))[1:]
-        return self.replace(f=f_new)
+        return self.replace(f=stabilized_f(self._f, radius))
 
     # ------------------------------------------------------------------ conversions
     def to_ss(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
