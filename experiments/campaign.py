@@ -57,7 +57,8 @@ LP's plan, ``engagement_duration_s`` the length of the record (the command with 
 tail), not the engagement time."""
 
 CHECKPOINT = JSON_NAME
-"""The checkpoint's file (with ``checkpoint.npz``): :mod:`experiments.checkpoint`."""
+"""The checkpoint's file (with the traces in ``checkpoint.traces/``):
+:mod:`experiments.checkpoint`."""
 CONVERGENCE_TOL = 0.02
 """Relative band of the convergence rule (engagement time, gamma and p1)."""
 

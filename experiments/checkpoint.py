@@ -1,18 +1,20 @@
-"""Campaign checkpoints without pickle: the state as JSON, the traces as NPZ, a checksum.
+"""Campaign checkpoints without pickle: the state as JSON, the traces as NPZ, checksums.
 
 ``checkpoint.json`` holds everything but the signals: the schema version, the campaign's
 rows and progress, its description, the bench's noise state (``Bench.get_state()``) and the
 controller's learned state (:meth:`ilc.LearningController.state_dict`), with the SHA-256 of
-that content and of ``checkpoint.npz`` (the traces, read with ``allow_pickle=False``). A
-checkpoint that fails its checksum, has another schema, or comes from the pickle format of
-version 0.1 is refused with a message; nothing in a checkpoint is ever executed.
+that content and of every trace file (read with ``allow_pickle=False``). A checkpoint that
+fails a checksum, has another schema, or comes from the pickle format of version 0.1 is
+refused with a message; nothing in a checkpoint is ever executed.
 
-Schema 2 (this version writes it; schema 1 is still read) packs the traces: one flat array
-per dtype in ``checkpoint.npz`` and, in the JSON, an index of ``[name, dtype, shape,
-offset]`` per signal. The checkpoint is rewritten after every engagement, and an NPZ member
-has a fixed cost whatever its size, so a few members instead of one per signal; the JSON
-is written in its canonical (checksummed) form, by the C encoder (docs/design-notes.md,
-"Per-engagement overhead").
+Schema 3 (this version writes it; schemas 1 and 2 are still read) keeps the traces of each
+engagement (the signals named ``itNN_...``) in a file of their own,
+``checkpoint.traces/itNN.<sha256 prefix>.npz``, packed as one flat array per dtype with an
+index of ``[name, dtype, shape, offset]`` per signal in the JSON. The checkpoint is
+rewritten after every engagement; the traces of the engagements before it are already on
+disk, so a save writes one engagement's traces and the JSON, whatever the campaign's length
+(schema 2 rewrote every trace each time: quadratic in the iterations). Schema 2 had one
+``checkpoint.npz``; schema 1 one NPZ member per signal.
 """
 
 from __future__ import annotations
@@ -21,7 +23,6 @@ import hashlib
 import io
 import json
 import math
-import os
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -32,12 +33,15 @@ from experiments.results import _atomic_write
 from ilc import LearningController
 from plant import BenchConfig
 
-SCHEMA = 2
-READS = (1, 2)
-"""Schemas :func:`load` reads (1: one NPZ member per signal)."""
+SCHEMA = 3
+READS = (1, 2, 3)
+"""Schemas :func:`load` reads (1: one NPZ member per signal; 2: one packed NPZ)."""
 JSON_NAME = "checkpoint.json"
+TRACES_DIR = "checkpoint.traces"
+"""Folder of the schema-3 trace files, one per engagement."""
 NPZ_NAME = "checkpoint.npz"
 NEXT_NPZ_NAME = "checkpoint.next.npz"
+"""The trace files of schemas 1 and 2 (read; removed once a schema-3 checkpoint stands)."""
 OLD_PICKLE = "checkpoint.pkl"
 KIND = "clutch-ilc campaign checkpoint"
 
@@ -83,6 +87,11 @@ class CampaignState:
     feedforward_done: bool = False
     jerk_limit: float = math.nan
     models: list[dict] = field(default_factory=list)
+    _blocks: dict[str, tuple] = field(default_factory=dict, repr=False, compare=False)
+    """The trace files this state's traces are on disk in, per group: ``(names, the arrays,
+    entry of the JSON)``; :func:`save` writes a group again when its names or array objects
+    change (a trace, once saved, is not changed in place: the campaign only adds traces).
+    Not part of the campaign's state."""
 
 
 def _sha256(data: bytes) -> str:
@@ -119,31 +128,63 @@ def _rows_out(rows: list[dict]) -> list[dict]:
     return [{k: plain(v) for k, v in r.items()} for r in rows]
 
 
+def _group(name: str) -> str:
+    """The trace file a signal goes to: its engagement (``itNN``), else ``other``."""
+    head = name.split("_", 1)[0]
+    return head if head.startswith("it") and head[2:].isdigit() else "other"
+
+
 def save(state: CampaignState, out: Path) -> None:
     """Write ``state`` to ``out``, so that a kill at any moment leaves a checkpoint to resume.
 
-    The traces go to ``checkpoint.next.npz`` first, then the JSON that names their checksum
-    replaces ``checkpoint.json``, and last the traces are renamed to ``checkpoint.npz``;
-    each step is atomic. Killed before the JSON, the previous checkpoint stands (with its
-    ``checkpoint.npz``); killed after it, :func:`load` finds the traces the JSON names in
-    ``checkpoint.next.npz``.
+    The traces of each engagement go to a file named by its checksum in
+    ``checkpoint.traces/``, written only when that engagement's arrays are not on disk yet
+    (the campaign adds the traces of one engagement per save); then the JSON that names the
+    files and their checksums replaces ``checkpoint.json``; last, trace files no JSON names
+    any more are removed. Each step is atomic: killed before the JSON, the previous
+    checkpoint stands with its files; killed after it, the new one does.
     """
-    packed, index = pack_traces(state.traces)
-    buf = io.BytesIO()
-    np.savez(buf, **packed)
-    blob = buf.getvalue()
-    _atomic_write(out / NEXT_NPZ_NAME, lambda tmp: tmp.write_bytes(blob))
+    out = Path(out)
+    tdir = out / TRACES_DIR
+    groups: dict[str, dict[str, np.ndarray]] = {}
+    for name, value in state.traces.items():
+        groups.setdefault(_group(name), {})[name] = value
+    entries = []
+    for g, traces in groups.items():
+        names, arrays = tuple(traces), tuple(traces.values())
+        known = state._blocks.get(g)
+        if (known is not None and known[0] == names and len(known[1]) == len(arrays)
+                and all(a is b for a, b in zip(known[1], arrays, strict=True))
+                and (out / known[2]["file"]).exists()):
+            entries.append(known[2])
+            continue
+        packed, index = pack_traces(traces)
+        buf = io.BytesIO()
+        np.savez(buf, **packed)
+        blob = buf.getvalue()
+        digest = _sha256(blob)
+        rel = f"{TRACES_DIR}/{g}.{digest[:16]}.npz"
+        _atomic_write(out / rel, lambda tmp, blob=blob: tmp.write_bytes(blob))
+        entry = {"group": g, "file": rel, "sha256": digest, "index": index}
+        state._blocks[g] = (names, arrays, entry)
+        entries.append(entry)
     body = {
         "kind": KIND, "schema": SCHEMA, "iterations": state.iterations, "done": state.done,
         "feedforward_done": state.feedforward_done, "jerk_limit": state.jerk_limit,
         "meta": _meta_out(state.meta), "bench_state": state.bench_state,
         "rows": _rows_out(state.rows), "controller": state.controller.state_dict(),
-        "models": state.models, "traces_index": index, "traces_sha256": _sha256(blob),
+        "models": state.models, "traces": entries,
     }
     canon = _canonical(body)
     text = '{"sha256": "' + _sha256(canon) + '", "checkpoint": ' + canon.decode() + "}\n"
     _atomic_write(out / JSON_NAME, lambda tmp: tmp.write_text(text))
-    os.replace(out / NEXT_NPZ_NAME, out / NPZ_NAME)
+    keep = {e["file"].split("/", 1)[1] for e in entries}
+    if tdir.is_dir():
+        for f in tdir.glob("*.npz"):
+            if f.name not in keep:
+                f.unlink(missing_ok=True)
+    for old in (NPZ_NAME, NEXT_NPZ_NAME):  # a schema-2 campaign resumed by this version
+        (out / old).unlink(missing_ok=True)
 
 
 _PACKABLE = "biufc"
@@ -237,10 +278,66 @@ def load(out: Path) -> CampaignState:
         raise ValueError(f"{path} is not a clutch-ilc campaign checkpoint")
     schema = body.get("schema")
     if isinstance(schema, bool) or schema not in READS:
-        raise ValueError(f"{path} has checkpoint schema {schema!r}; this version "
-                         f"reads schema {' and '.join(map(str, READS))}")
+        raise ValueError(f"{path} has checkpoint schema {schema!r}; this version reads "
+                         f"schema {', '.join(map(str, READS[:-1]))} and {READS[-1]}")
     if doc.get("sha256") != _sha256(_canonical(body)):
         raise ValueError(f"{path} fails its checksum: the file was changed or damaged")
+    if schema == 3:
+        traces, blocks = _load_blocks(out, path, body.get("traces"))
+    else:
+        traces, blocks = _load_npz(out, body, schema), {}
+    try:
+        controller = LearningController.from_state_dict(body["controller"])
+        state = CampaignState(
+            controller=controller, iterations=int(body["iterations"]),
+            meta=_meta_in(body["meta"]), bench_state=body["bench_state"],
+            rows=[dict(r) for r in body["rows"]], traces=traces, done=int(body["done"]),
+            feedforward_done=bool(body["feedforward_done"]),
+            jerk_limit=float(body["jerk_limit"]) if body["jerk_limit"] is not None
+            else math.nan, models=[dict(r) for r in body.get("models", [])], _blocks=blocks)
+    except (KeyError, TypeError, ValueError) as exc:
+        raise ValueError(f"{path}: unusable checkpoint ({exc})") from None
+    return state
+
+
+def _load_blocks(out: Path, path: Path, entries: Any
+                 ) -> tuple[dict[str, np.ndarray], dict[str, tuple]]:
+    """The traces of a schema-3 checkpoint and the :attr:`CampaignState._blocks` they
+    came from; ValueError naming the file for a missing, damaged or crafted one."""
+    if not isinstance(entries, list):
+        raise ValueError(f"{path}: unusable checkpoint (traces is not a list)")
+    traces: dict[str, np.ndarray] = {}
+    blocks: dict[str, tuple] = {}
+    for e in entries:
+        if not (isinstance(e, dict) and isinstance(e.get("group"), str)
+                and isinstance(e.get("file"), str) and isinstance(e.get("sha256"), str)
+                and e["file"].startswith(TRACES_DIR + "/")
+                and "/" not in e["file"][len(TRACES_DIR) + 1:]
+                and e["file"].endswith(".npz") and e["group"] not in blocks):
+            raise ValueError(f"{path}: unusable checkpoint (bad traces entry "
+                             f"{str(e)[:80]!r})")
+        f = out / e["file"]
+        try:
+            blob = f.read_bytes()
+        except FileNotFoundError:
+            raise ValueError(f"cannot read {f}: no such file") from None
+        except OSError as exc:
+            raise ValueError(f"cannot read {f}: {exc}") from None
+        if _sha256(blob) != e["sha256"]:
+            raise ValueError(f"{f} fails its checksum: the file was changed or damaged")
+        try:
+            with np.load(io.BytesIO(blob), allow_pickle=False) as z:
+                block = unpack_traces({k: z[k] for k in z.files}, e.get("index"))
+        except (OSError, ValueError, EOFError) as exc:
+            raise ValueError(f"{path}: unusable checkpoint ({exc})") from None
+        traces.update(block)
+        blocks[e["group"]] = (tuple(block), tuple(block.values()), e)
+    return traces, blocks
+
+
+def _load_npz(out: Path, body: dict, schema: int) -> dict[str, np.ndarray]:
+    """The traces of a schema-1 or -2 checkpoint (one ``checkpoint.npz``)."""
+    path = out / JSON_NAME
     npz = out / NPZ_NAME
     blob = None
     for candidate in (npz, out / NEXT_NPZ_NAME):  # the second: killed within save()
@@ -260,15 +357,6 @@ def load(out: Path) -> CampaignState:
     try:
         with np.load(io.BytesIO(blob), allow_pickle=False) as z:
             arrays = {k: z[k] for k in z.files}
-        traces = arrays if schema == 1 else unpack_traces(arrays, body.get("traces_index"))
-        controller = LearningController.from_state_dict(body["controller"])
-        state = CampaignState(
-            controller=controller, iterations=int(body["iterations"]),
-            meta=_meta_in(body["meta"]), bench_state=body["bench_state"],
-            rows=[dict(r) for r in body["rows"]], traces=traces, done=int(body["done"]),
-            feedforward_done=bool(body["feedforward_done"]),
-            jerk_limit=float(body["jerk_limit"]) if body["jerk_limit"] is not None
-            else math.nan, models=[dict(r) for r in body.get("models", [])])
-    except (KeyError, TypeError, ValueError) as exc:
+        return arrays if schema == 1 else unpack_traces(arrays, body.get("traces_index"))
+    except (OSError, EOFError, ValueError) as exc:
         raise ValueError(f"{path}: unusable checkpoint ({exc})") from None
-    return state

@@ -201,12 +201,14 @@ BAD: list = [
     pytest.param(["campaign", "--resume", "{d}/tampered"], ["checkpoint.json",
                                                             "fails its checksum"],
                  id="resume-tampered-json"),
-    pytest.param(["campaign", "--resume", "{d}/tampered_npz"], ["checkpoint.npz",
+    pytest.param(["campaign", "--resume", "{d}/tampered_npz"], ["checkpoint.traces/it00.",
                                                                 "fails its checksum"],
                  id="resume-tampered-npz"),
-    pytest.param(["campaign", "--resume", "{d}/no_npz"], ["checkpoint.npz", "no such file"],
+    pytest.param(["campaign", "--resume", "{d}/no_npz"], ["checkpoint.traces/it01.",
+                                                          "no such file"],
                  id="resume-missing-npz"),
-    pytest.param(["campaign", "--resume", "{d}/schema9"], ["schema 9", "reads schema 1 and 2"],
+    pytest.param(["campaign", "--resume", "{d}/schema9"], ["schema 9",
+                                                           "reads schema 1, 2 and 3"],
                  id="resume-schema"),
     pytest.param(["campaign", "--resume", "{d}/bad_index"], ["unusable checkpoint",
                                                              "outside the packed"],
@@ -457,12 +459,13 @@ def make_table(d: Path, done: Path) -> Path:
         shutil.copytree(done, d / name)
     text = (d / "tampered" / "checkpoint.json").read_text()
     (d / "tampered" / "checkpoint.json").write_text(text.replace('"done":1', '"done":0', 1))
-    blob = bytearray((d / "tampered_npz" / "checkpoint.npz").read_bytes())
+    first = sorted((d / "tampered_npz" / "checkpoint.traces").glob("it00.*.npz"))[0]
+    blob = bytearray(first.read_bytes())
     blob[len(blob) // 2] ^= 0x01
-    (d / "tampered_npz" / "checkpoint.npz").write_bytes(bytes(blob))
-    (d / "no_npz" / "checkpoint.npz").unlink()
+    first.write_bytes(bytes(blob))
+    sorted((d / "no_npz" / "checkpoint.traces").glob("it01.*.npz"))[0].unlink()
     _rewrite(d / "schema9", lambda b: b.update(schema=9))
-    _rewrite(d / "bad_index", lambda b: b["traces_index"][-1].__setitem__(3, 10**9))
+    _rewrite(d / "bad_index", lambda b: b["traces"][-1]["index"][-1].__setitem__(3, 10**9))
     _rewrite(d / "foreign", lambda b: b.update(kind="something else"))
     (d / "not_json" / "checkpoint.json").write_bytes(b"\x80\x81 not json")
     _rewrite(d / "os_system", lambda b: b["meta"].update(
@@ -579,8 +582,8 @@ def kill_after_save(state, out):
         os.kill(os.getpid(), signal.SIGKILL)
 
 def kill_within_save(path, fn):
-    write(path, fn)  # the JSON of engagement k is written, its traces not yet renamed
-    if path.name == "checkpoint.json" and json.loads(path.read_text())["checkpoint"]["done"] == k:
+    write(path, fn)  # the traces of engagement k are written, the JSON naming them not yet
+    if path.parent.name == "checkpoint.traces" and path.name.startswith(f"it{k:02d}."):
         os.kill(os.getpid(), signal.SIGKILL)
 
 if where == "after":
@@ -618,10 +621,11 @@ def uninterrupted(tmp_path_factory, valve_cache) -> Path:
 
 @pytest.mark.parametrize(("k", "where"), [(0, "after"), (2, "within"), (1, "outside")])
 def test_kill_9_then_resume_gives_the_uninterrupted_numbers(k, where, uninterrupted, tmp_path):
-    """SIGKILL after engagement k (0: the feed-forward; within: between the checkpoint's JSON
-    and the rename of its traces; outside: from another process once checkpoint.json says
-    k, wherever the campaign then is), then ``--resume``: iterations.csv equals the
-    uninterrupted run's in every column but the wall-clock ones, and so do the traces."""
+    """SIGKILL after engagement k (0: the feed-forward; within: between the checkpoint's
+    traces of engagement k and the JSON naming them; outside: from another process once
+    checkpoint.json says k, wherever the campaign then is), then ``--resume``: iterations.csv
+    equals the uninterrupted run's in every column but the wall-clock ones, and so do the
+    traces."""
     out = tmp_path / "c"
     args = ["campaign", "--iterations", str(ITERATIONS), "--out", str(out), "--quiet",
             "--no-plots"]
@@ -643,8 +647,9 @@ def test_kill_9_then_resume_gives_the_uninterrupted_numbers(k, where, uninterrup
         p.wait(timeout=300)
     assert p.returncode == -signal.SIGKILL, p.stderr.read().decode()
     assert not (out / "iterations.csv").exists()
-    if where == "within":
-        assert (out / "checkpoint.next.npz").exists()
+    if where == "within":  # the traces of engagement k on disk, the JSON still k - 1's
+        assert list((out / "checkpoint.traces").glob(f"it{k:02d}.*.npz"))
+        assert json.loads((out / "checkpoint.json").read_text())["checkpoint"]["done"] == k - 1
     r = _cli(["campaign", "--resume", str(out), "--quiet", "--no-plots"])
     assert r.wait(timeout=300) == 0, r.stderr.read().decode()
     assert _table_rows(out / "iterations.csv") == _table_rows(uninterrupted / "iterations.csv")
