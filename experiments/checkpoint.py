@@ -179,8 +179,8 @@ def save(state: CampaignState, out: Path) -> None:
     text = '{"sha256": "' + _sha256(canon) + '", "checkpoint": ' + canon.decode() + "}\n"
     _atomic_write(out / JSON_NAME, lambda tmp: tmp.write_text(text))
     keep = {e["file"].split("/", 1)[1] for e in entries}
-    if tdir.is_dir():
-        for f in tdir.glob("*.npz"):
+    if tdir.is_dir():  # and the temporary file of a write that a kill interrupted
+        for f in [*tdir.glob("*.npz"), *tdir.glob(".*.tmp")]:
             if f.name not in keep:
                 f.unlink(missing_ok=True)
     for old in (NPZ_NAME, NEXT_NPZ_NAME):  # a schema-2 campaign resumed by this version

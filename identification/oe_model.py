@@ -78,7 +78,7 @@ from scipy import signal
 
 from . import export
 
-__all__ = ["OutputErrorModel", "nrmse_fit", "poles_within"]
+__all__ = ["OutputErrorModel", "nrmse_fit", "poles_within", "stabilized_f"]
 
 ArrayLike = float | Sequence[float] | np.ndarray
 
@@ -160,13 +160,26 @@ def poles_within(f: ArrayLike, radius: float = 1.0) -> bool:
 
 
 def stabilized_f(f: np.ndarray, radius: float) -> np.ndarray:
-    """The denominator ``f`` (without its leading 1) with its poles moved within ``radius``.
+    """The denominator ``f`` with its poles moved within ``radius``.
 
     Poles outside the unit circle are reflected to ``1 / conj(p)``, poles still beyond
     ``radius`` pulled radially just inside it (``radius (1 - 1e-9)``, so that recomputed
     roots stay within it despite rounding). The arithmetic of
-    :meth:`OutputErrorModel.stabilized`, which calls it, for a finite, non-empty ``f``; the
-    estimator calls it on every projected step without building a model.
+    :meth:`OutputErrorModel.stabilized`, which calls it; the estimator calls it on every
+    projected step without building a model.
+
+    Parameters
+    ----------
+    f : ndarray
+        Denominator coefficients without the leading 1 (``F = 1 + f[0] q^-1 + ...``),
+        finite, non-empty.
+    radius : float
+        Largest pole magnitude, ``0 < radius <= 1`` (not checked here: the callers do).
+
+    Returns
+    -------
+    ndarray
+        The new coefficients, same length as ``f``.
     """
     p = np.roots(np.concatenate([[1.0], f])).astype(complex)
     mag = np.abs(p)

@@ -648,3 +648,26 @@ def test_poles_within_agrees_with_the_roots():
     for bad in (0.0, -0.5, np.nan):
         with pytest.raises(ValueError, match="radius"):
             poles_within([0.5], bad)
+
+
+@pytest.mark.parametrize("offset", ["fixed", "input", "output"])
+@pytest.mark.parametrize("past", [False, True])
+def test_the_estimators_prediction_is_the_models_simulation_bit_for_bit(offset, past):
+    """The LM passes predict a candidate without building a model; the numbers must be those
+    of :meth:`OutputErrorModel.simulate` from the same past values, to the last bit."""
+    from identification.estimator import _Batch
+
+    rng = np.random.default_rng(3)
+    est = BatchRecursiveOE(nb=3, nf=3, nk=1, offset=offset)
+    u = rng.uniform(2.0, 9.0, 300)
+    up = rng.uniform(2.0, 9.0, 3) if past else None
+    yp = rng.uniform(0.2, 0.9, 3) if past else None
+    data = _Batch(u=u, y=np.zeros_like(u), y_past=yp, u_past=up)
+    for _ in range(5):
+        theta = np.concatenate([rng.normal(0.0, 0.01, 3), [-2.6, 2.25, -0.64],
+                                rng.uniform(1.0, 3.0, 1 if offset != "fixed" else 0)])
+        m = est._model_of(theta)
+        want = m.simulate(u, y_past=yp, u_past=up)
+        assert est._simulate(theta, data).tobytes() == np.asarray(want).tobytes()
+    with pytest.raises(ValueError, match="NaN"):
+        est._simulate(np.full(theta.size, np.nan), data)
