@@ -61,40 +61,39 @@ def test_a_crafted_index_is_refused(entry, why):
         unpack_traces(packed, [entry])
 
 
-def _save_schema_1(state, out) -> None:
-    """The checkpoint as version 0.3 wrote it: one NPZ member per signal, indented JSON."""
-    buf = io.BytesIO()
-    np.savez(buf, **state.traces)
-    blob = buf.getvalue()
-    (out / checkpoint.NPZ_NAME).write_bytes(blob)
-    body = {
-        "kind": checkpoint.KIND, "schema": 1, "iterations": state.iterations,
+def _old_body(state, schema: int, blob: bytes, **extra) -> dict:
+    """The JSON body of a schema-1 or -2 checkpoint, whose traces are ``blob``."""
+    return {
+        "kind": checkpoint.KIND, "schema": schema, "iterations": state.iterations,
         "done": state.done, "feedforward_done": state.feedforward_done,
         "jerk_limit": state.jerk_limit, "meta": checkpoint._meta_out(state.meta),
         "bench_state": state.bench_state, "rows": checkpoint._rows_out(state.rows),
         "controller": state.controller.state_dict(), "models": state.models,
-        "traces_sha256": hashlib.sha256(blob).hexdigest(),
+        "traces_sha256": hashlib.sha256(blob).hexdigest(), **extra,
     }
+
+
+def _npz(out, arrays: dict) -> bytes:
+    buf = io.BytesIO()
+    np.savez(buf, **arrays)
+    blob = buf.getvalue()
+    (out / checkpoint.NPZ_NAME).write_bytes(blob)
+    return blob
+
+
+def _save_schema_1(state, out) -> None:
+    """The checkpoint as version 0.3 wrote it: one NPZ member per signal, indented JSON."""
+    body = _old_body(state, 1, _npz(out, state.traces))
     canon = json.dumps(body, sort_keys=True, allow_nan=True, separators=(",", ":")).encode()
     doc = {"sha256": hashlib.sha256(canon).hexdigest(), "checkpoint": body}
     (out / checkpoint.JSON_NAME).write_text(json.dumps(doc, allow_nan=True, indent=1))
 
 
 def _save_schema_2(state, out) -> None:
-    """The checkpoint as version 0.3 wrote it before schema 3: one packed NPZ."""
+    """The checkpoint as version 0.3 wrote it before schema 3: one packed NPZ, the JSON in
+    its canonical form."""
     packed, index = pack_traces(state.traces)
-    buf = io.BytesIO()
-    np.savez(buf, **packed)
-    blob = buf.getvalue()
-    (out / checkpoint.NPZ_NAME).write_bytes(blob)
-    body = {
-        "kind": checkpoint.KIND, "schema": 2, "iterations": state.iterations,
-        "done": state.done, "feedforward_done": state.feedforward_done,
-        "jerk_limit": state.jerk_limit, "meta": checkpoint._meta_out(state.meta),
-        "bench_state": state.bench_state, "rows": checkpoint._rows_out(state.rows),
-        "controller": state.controller.state_dict(), "models": state.models,
-        "traces_index": index, "traces_sha256": hashlib.sha256(blob).hexdigest(),
-    }
+    body = _old_body(state, 2, _npz(out, packed), traces_index=index)
     canon = checkpoint._canonical(body)
     (out / checkpoint.JSON_NAME).write_text(
         '{"sha256": "' + hashlib.sha256(canon).hexdigest() + '", "checkpoint": '
