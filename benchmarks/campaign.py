@@ -163,8 +163,9 @@ def run_campaign_benchmark(repeats: int = 3, quick: bool = False) -> dict:
     -------
     dict
         ``campaign_*``: the characterisation (``campaign_characterisation_s``), the
-        campaign after it (``campaign_total_s``, 12 iterations), medians per optimised
-        engagement of every part (``campaign_<part>_ms``) and of the LPs per plan;
+        campaign after it (``campaign_total_s``, 12 iterations), medians and means per
+        optimised engagement of every part (``campaign_<part>_ms``,
+        ``campaign_<part>_mean_ms``) and the median of the LPs per plan;
         ``characterisation_quick_s`` (median of ``repeats``), ``characterisation_full_s``
         (one, not in quick mode); the :func:`sweep_throughput` keys.
     """
@@ -179,6 +180,10 @@ def run_campaign_benchmark(repeats: int = 3, quick: bool = False) -> dict:
                  "campaign_with_characterisation_s": best.total_s + best.characterisation_s}
     for p in PARTS:
         out[f"campaign_{p}_ms"] = _median_ms(best.parts[p][1:])
+        # the mean too: a median hides the few engagements that cost (first plans, the
+        # model updates before the models are kept)
+        vals = best.parts[p][1:]
+        out[f"campaign_{p}_mean_ms"] = 1e3 * float(np.mean(vals)) if vals else float("nan")
     out["campaign_feedforward_ms"] = 1e3 * sum(best.parts[p][0] for p in PARTS)
     out["campaign_lps_per_plan"] = float(np.median(best.lps_per_plan))
     out["campaign_plan_max_ms"] = 1e3 * max(best.parts["plan"][1:])

@@ -20,6 +20,9 @@ def test_bench_writes_all_keys(tmp_path, capsys):
     # the campaign-level keys (issue 17): parts of an engagement, characterisation, pool
     for part in ("simulate", "plan", "estimate", "bookkeeping"):
         assert data[f"campaign_{part}_ms"] >= 0.0, part
+        assert data[f"campaign_{part}_mean_ms"] >= 0.0, part
+    # the mean over the optimised engagements lies between 0 and the slowest plan
+    assert data["campaign_plan_max_ms"] >= data["campaign_plan_mean_ms"] > 0
     assert data["campaign_simulate_ms"] > 0 and data["campaign_plan_ms"] > 0
     assert data["campaign_plan_max_ms"] >= data["campaign_plan_ms"]
     assert 0 < data["campaign_characterisation_s"] < 60
