@@ -153,7 +153,7 @@ def save(state: CampaignState, out: Path) -> None:
     for g, traces in groups.items():
         names, arrays = tuple(traces), tuple(traces.values())
         known = state._blocks.get(g)
-        if (known is not None and known[0] == names and len(known[1]) == len(arrays)
+        if (known is not None and known[0] == names
                 and all(a is b for a, b in zip(known[1], arrays, strict=True))
                 and (out / known[2]["file"]).exists()):
             entries.append(known[2])

@@ -92,6 +92,8 @@ from .oe_model import (
     OutputErrorModel,
     _as_1d_finite,
     _past,
+    filter_coefficients,
+    initial_state,
     nrmse_fit,
     poles_within,
     stabilized_f,
@@ -385,37 +387,21 @@ class BatchRecursiveOE:
         """Free-run prediction (absolute) of the batch at ``theta``.
 
         The arithmetic of :meth:`OutputErrorModel.simulate` from the batch's past values
-        (``_num_den``, ``state_from_past``, ``lfilter``), without building a model: the LM
-        passes call it on every candidate step.
+        (:func:`~identification.oe_model.filter_coefficients`,
+        :func:`~identification.oe_model.initial_state`, ``lfilter``), without building a
+        model: the LM passes call it on every candidate step.
         """
         b, f, u0, y0 = self._unpack(theta)
         if not (math.isfinite(u0) and math.isfinite(y0) and np.isfinite(theta).all()):
             # the model's own checks raise the error
             OutputErrorModel(b, f, self.nk, u_offset=u0, y_offset=y0)
-        nb, nf, nk = self.nb, self.nf, self.nk
-        n_up = nb + nk - 1
-        n = max(nf, n_up)
-        num = np.zeros(n + 1)
-        num[nk:nk + nb] = b
-        if n == 0:
+        num, den = filter_coefficients(b, f, self.nk)
+        if num.size == 1:
             return y0 + num[0] * (data.u - u0)
-        den = np.zeros(n + 1)
-        den[0] = 1.0
-        den[1:nf + 1] = f
-        # state_from_past: x_i(0) = sum_{j>=i} (-den_j dy(i-1-j) + num_j du(i-1-j))
-        yp = ([0.0] * nf if data.y_past is None else (data.y_past - y0).tolist())
-        up = ([0.0] * n_up if data.u_past is None else (data.u_past - u0).tolist())
-        dl, nl = den.tolist(), num.tolist()
-        zi = np.zeros(n)
-        for i in range(1, n + 1):
-            acc = 0.0
-            for j in range(i, n + 1):
-                m = j - i + 1
-                if m <= nf:
-                    acc -= dl[j] * yp[nf - m]
-                if m <= n_up:
-                    acc += nl[j] * up[n_up - m]
-            zi[i - 1] = acc
+        n_up = self.nb + self.nk - 1
+        yp = np.zeros(self.nf) if data.y_past is None else data.y_past - y0
+        up = np.zeros(n_up) if data.u_past is None else data.u_past - u0
+        zi = initial_state(num, den, yp, up)
         dy, _ = signal.lfilter(num, den, data.u - u0, zi=zi)
         return dy + y0
 

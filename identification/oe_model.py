@@ -78,7 +78,8 @@ from scipy import signal
 
 from . import export
 
-__all__ = ["OutputErrorModel", "nrmse_fit", "poles_within", "stabilized_f"]
+__all__ = ["OutputErrorModel", "filter_coefficients", "initial_state", "nrmse_fit", "poles_within",
+           "stabilized_f"]
 
 ArrayLike = float | Sequence[float] | np.ndarray
 
@@ -157,6 +158,51 @@ def poles_within(f: ArrayLike, radius: float = 1.0) -> bool:
         a = [(a[i] - k * a[n - i]) / d for i in range(n)]
         n -= 1
     return True
+
+
+def filter_coefficients(b: np.ndarray, f: np.ndarray, nk: int
+                        ) -> tuple[np.ndarray, np.ndarray]:
+    """``lfilter`` numerator and denominator of ``B(q) q^-nk / F(q)``, both padded to the
+    order plus one (``max(len(f), len(b) + nk - 1) + 1``); ``f`` without its leading 1.
+    :meth:`OutputErrorModel._num_den`; the estimator forms a candidate's filter with it
+    without building a model."""
+    nb, nf = len(b), len(f)
+    n = max(nf, nb + nk - 1)
+    num = np.zeros(n + 1)
+    num[nk:nk + nb] = b
+    den = np.zeros(n + 1)
+    den[0] = 1.0
+    den[1:nf + 1] = f
+    return num, den
+
+
+def initial_state(num: np.ndarray, den: np.ndarray, y_past_dev: ArrayLike,
+                  u_past_dev: ArrayLike) -> np.ndarray:
+    """The ``lfilter`` state (transposed direct form II) of :func:`filter_coefficients`'
+    filter equivalent to past values, as deviations from the offsets.
+
+    ``y_past_dev`` holds the ``nf`` past outputs, ``u_past_dev`` the ``nb + nk - 1`` past
+    inputs, oldest first (their lengths give ``nf`` and ``nb + nk - 1``). Returns ``x0`` of
+    length ``len(num) - 1``: ``x_i(0) = sum_{j>=i} (-den_j dy(i-1-j) + num_j du(i-1-j))``.
+    :meth:`OutputErrorModel.state_from_past`; the estimator calls it for every candidate.
+    """
+    yp = np.asarray(y_past_dev, dtype=float).tolist()
+    up = np.asarray(u_past_dev, dtype=float).tolist()
+    nf, n_up = len(yp), len(up)
+    dl, nl = np.asarray(den, dtype=float).tolist(), np.asarray(num, dtype=float).tolist()
+    n = len(nl) - 1
+    x0 = np.zeros(n)
+    # dy(-m) = yp[nf - m], du(-m) = up[n_up - m] for m >= 1 (zero beyond: coefficient 0)
+    for i in range(1, n + 1):
+        acc = 0.0
+        for j in range(i, n + 1):
+            m = j - i + 1  # sample index -m
+            if m <= nf:
+                acc -= dl[j] * yp[nf - m]
+            if m <= n_up:
+                acc += nl[j] * up[n_up - m]
+        x0[i - 1] = acc
+    return x0
 
 
 def stabilized_f(f: np.ndarray, radius: float) -> np.ndarray:
@@ -356,13 +402,7 @@ class OutputErrorModel:
     # ------------------------------------------------------------------ filter form
     def _num_den(self) -> tuple[np.ndarray, np.ndarray]:
         """``lfilter`` numerator and denominator, both padded to length ``order + 1``."""
-        n = self.order
-        num = np.zeros(n + 1)
-        num[self._nk:self._nk + self.nb] = self._b
-        den = np.zeros(n + 1)
-        den[0] = 1.0
-        den[1:self.nf + 1] = self._f
-        return num, den
+        return filter_coefficients(self._b, self._f, self._nk)
 
     def _past_deviations(
         self, y_past: ArrayLike | None, u_past: ArrayLike | None
@@ -393,19 +433,7 @@ class OutputErrorModel:
         """
         yp, up = self._past_deviations(y_past, u_past)
         num, den = self._num_den()
-        n = self.order
-        x0 = np.zeros(n)
-        # dy(-m) = yp[nf - m], du(-m) = up[n_u_past - m] for m >= 1 (zero beyond: coefficient 0)
-        for i in range(1, n + 1):
-            acc = 0.0
-            for j in range(i, n + 1):
-                m = j - i + 1  # sample index -m
-                if m <= self.nf:
-                    acc -= den[j] * yp[self.nf - m]
-                if m <= self.n_u_past:
-                    acc += num[j] * up[self.n_u_past - m]
-            x0[i - 1] = acc
-        return x0
+        return initial_state(num, den, yp, up)
 
     # ------------------------------------------------------------------ simulation
     def simulate(
