@@ -1,8 +1,10 @@
 """What the high level reads from the measured speeds: contact time, slip at K1*, crossings.
 
-Plain functions over arrays (s, rad/s, dimensionless slip). :func:`detect_contact` finds
-when the torque transfer commences (the paper's t_start), :func:`slip_at` reads the slip s1
-at the planned switch K1*, :func:`crossing_time` when a slip falls below a level for good.
+Plain functions over arrays (s, rad/s, bar, A, dimensionless slip). :func:`detect_contact`
+finds when the torque transfer commences (the paper's t_start) from the speeds,
+:func:`piston_stop_time` when the piston stopped against the plates from the line pressure,
+:func:`slip_at` reads the slip s1 at the planned switch K1*, :func:`crossing_time` when a slip
+falls below a level for good.
 """
 
 from __future__ import annotations
@@ -116,6 +118,99 @@ def detect_contact(t_s: np.ndarray, speed_in_rad_s: np.ndarray, speed_out_rad_s:
     if slope <= 0:
         return float(t[k_c])
     return float(np.clip((base - icpt) / slope, t[max(k_c - 2 * n_fit, 0)], t[k_c]))
+
+
+def piston_stop_time(t_s: np.ndarray, pressure_bar: np.ndarray, current_a: np.ndarray, *,
+                     after_s: float, before_s: float | None = None,
+                     rise_bar: float = 0.3, noise_factor: float = 8.0,
+                     window_s: float = 0.005, quiet_s: float = 0.02,
+                     current_tolerance: float = 0.01) -> float:
+    """When the piston stopped against the plates, from the line pressure, s.
+
+    While the piston strokes, the oil that moves it flows through the valve and the line
+    pressure stays below what the valve would hold in a closed chamber; when the piston
+    meets the plates the flow stops and the pressure jumps within a few ms (about 1 bar in
+    5 ms where the fill pulse is still on). A pressure rise that the valve did not cause is
+    that stop: the first time ``t`` in ``[after_s, before_s]`` at which
+
+    1. the pressure has risen by at least ``max(rise_bar, noise_factor x noise)`` over
+       ``window_s`` (the noise: of that rise, from the record's second differences, which
+       ramps do not inflate),
+    2. over the ``window_s`` before it the pressure rose by less than a third of that (an
+       onset, not the end of a slower rise such as the fill's start),
+    3. and the measured valve current did not rise over the ``quiet_s`` before it by more
+       than ``current_tolerance`` of its range (the valve did not drive the rise: not a
+       loop's recovery after a step, not a ramp).
+
+    The time returned is the first sample of that window at which the pressure is a
+    quarter of the way (and three noise deviations) above its level before. A stop at
+    the holding pressure, where the piston arrives slowly, may leave no such rise (NaN):
+    then the speeds must tell. A current that never changes says nothing about what drove
+    the pressure (NaN too). How it was measured: docs/design-notes.md, "The piston's stop
+    in the line pressure".
+
+    Parameters
+    ----------
+    t_s, pressure_bar, current_a : ndarray
+        Sample times (s, uniform), measured line pressure (bar) and valve current (A).
+    after_s, before_s : float
+        Search window, s (``before_s`` None: to the end of the record).
+    rise_bar : float
+        Smallest rise that counts, bar.
+    noise_factor : float
+        The rise must also be this many times the noise of a ``window_s`` rise.
+    window_s, quiet_s : float
+        Length of the rise and of the current's quiet time before it, s.
+    current_tolerance : float
+        Largest current rise over ``quiet_s``, as a fraction of the record's current range.
+
+    Returns
+    -------
+    float
+        The stop time in s, or NaN where no such rise is in the window.
+    """
+    t = np.asarray(t_s, dtype=float)
+    p = np.asarray(pressure_bar, dtype=float)
+    cur = np.asarray(current_a, dtype=float)
+    if t.size < 10 or p.shape != t.shape or cur.shape != t.shape:
+        return math.nan
+    good = np.isfinite(p) & np.isfinite(cur)
+    if good.sum() < 10:
+        return math.nan
+    if not good.all():
+        p = np.interp(t, t[good], p[good])
+        cur = np.interp(t, t[good], cur[good])
+    dt = float(t[1] - t[0])
+    n = max(int(round(window_s / dt)), 1)
+    m = max(int(round(quiet_s / dt)), 1)
+    if t.size <= n + m + 2:
+        return math.nan
+    rise = np.full(t.size, -np.inf)
+    rise[n:] = p[n:] - p[:-n]
+    prev = np.full(t.size, np.inf)
+    prev[2 * n:] = rise[n:-n]
+    # the current's rise over the last quiet_s: running maximum minus its value then
+    win = np.lib.stride_tricks.sliding_window_view(cur, m + 1)
+    cur_rise = np.full(t.size, np.inf)
+    cur_rise[m:] = win.max(axis=1) - cur[:-m]
+    span = float(cur.max() - cur.min())
+    if not span > 0.0:
+        return math.nan
+    d2 = p[2:] - 2.0 * p[1:-1] + p[:-2]
+    noise = math.sqrt(2.0 / 6.0) * 1.4826 * float(np.median(np.abs(d2 - np.median(d2))))
+    thr = max(rise_bar, noise_factor * noise)
+    inside = t >= after_s
+    if before_s is not None:
+        inside &= t <= before_s
+    cand = np.flatnonzero(inside & (rise >= thr) & (prev < thr / 3.0)
+                          & (cur_rise <= current_tolerance * span))
+    if cand.size == 0:
+        return math.nan
+    k = int(cand[0])
+    base = float(np.mean(p[max(k - 3 * n, 0):k - n + 1]))  # the level before the rise
+    seg = p[k - n:k + 1] - base
+    level = max(0.25 * seg[-1], 3.0 * noise / math.sqrt(2.0))
+    return float(t[k - n + int(np.argmax(seg >= level))])
 
 
 def slip_at(t_s: np.ndarray, slip: np.ndarray, time_s: float, half_window_s: float = 0.005

@@ -20,7 +20,7 @@ import numpy as np
 from identification import block_average, nrmse_fit
 from identification.segments import lockup_index
 from ilc.config import ControllerConfig
-from ilc.contact import crossing_time, detect_contact, slip_at
+from ilc.contact import crossing_time, detect_contact, piston_stop_time, slip_at
 from ilc.laws import (
     contact_timing_error,
     p1_trust,
@@ -31,7 +31,7 @@ from ilc.laws import (
 from ilc.lowlevel import LowLevelOptimizer, LowLevelResult, LPSpec, ModelSet, ramp_samples
 from ilc.model_bank import ModelBank
 from ilc.plausibility import check_measurement
-from ilc.speeds import condition_measurement, output_jerk_rad_s3
+from ilc.speeds import condition_measurement, is_period_timed, output_jerk_rad_s3
 from plant.interface import Measurement, normalized_slip
 
 log = logging.getLogger("ilc")
@@ -548,9 +548,8 @@ class LearningController:
             log.warning("measurement has NaN samples: models and learning laws left unchanged")
             return self._report(plan, math.nan, math.nan, (math.nan, math.nan), 0.0,
                                 {"all": "refused: NaN in the measurement"})
-        t_start = self._plausible_contact(
-            detect_contact(measurement.t, measurement.speed_in_rad_s,
-                           measurement.speed_out_rad_s), plan)
+        t_start = self._plausible_contact(self._contact_time(check.measurement, measurement,
+                                                             plan), plan)
         used = plan.used
         s1 = math.nan if used is None else slip_at(measurement.t, measurement.slip,
                                                    used.k1 * ts)
@@ -660,6 +659,42 @@ class LearningController:
             log.info("jerk guard: slip-phase jerk %.2f of the limit; LP slip acceleration "
                      "%.2f -> %.2f /s^2", r_slip, a, self.lp_sddot_max_per_s2)
 
+    def _contact_time(self, raw: Measurement, conditioned: Measurement, plan: Plan) -> float:
+        """The contact time of one engagement, s (NaN: none found).
+
+        From the speeds (:func:`~ilc.contact.detect_contact`), except where the output
+        speed is period-timed (judged below half the input speed) and reads zero when the
+        record starts: a tooth wheel on a shaft that starts from rest reads nothing until
+        two edges have passed, and the speed-based estimate errs by tens of ms either way.
+        There the piston's stop in the line pressure (:func:`~ilc.contact.piston_stop_time`)
+        is taken where it shows, searched from the earliest plausible contact to the wheel's
+        first reading (the torque has moved the hub by then); where the piston arrived too
+        gently to show, the speeds tell.
+        """
+        t_speed = detect_contact(conditioned.t, conditioned.speed_in_rad_s,
+                                 conditioned.speed_out_rad_s)
+        w = np.asarray(raw.speed_out_rad_s, dtype=float)
+        slow = 0.5 * float(np.nanmedian(np.abs(raw.speed_in_rad_s)))
+        moving = np.flatnonzero(w > 0)
+        if moving.size == 0 or moving[0] == 0 or not is_period_timed(w, slow):
+            return t_speed
+        t_stop = piston_stop_time(raw.t, raw.pressure_bar, raw.current_a,
+                                  after_s=self._earliest_plausible_s(plan),
+                                  before_s=float(raw.t[moving[0]]))
+        if not math.isfinite(t_stop):
+            return t_speed
+        log.debug("contact from the piston's stop in the line pressure: %.3f s (speeds: "
+                  "%.3f s)", t_stop, t_speed)
+        return t_stop
+
+    def _earliest_plausible_s(self, plan: Plan) -> float:
+        """Earliest plausible contact of ``plan``'s engagement, s (see _plausible_contact)."""
+        nz = np.flatnonzero(np.asarray(plan.command) > 0)
+        earliest = (nz[0] if nz.size else 0) * self.sample_time_s + 0.02
+        if math.isfinite(self._earliest_contact_s):
+            earliest = max(earliest, self._earliest_contact_s)
+        return float(earliest)
+
     def _plausible_contact(self, t_start: float, plan: Plan) -> float:
         """The detected contact time, or NaN where it cannot be true.
 
@@ -669,11 +704,7 @@ class LearningController:
         """
         if not math.isfinite(t_start):
             return t_start
-        nz = np.flatnonzero(np.asarray(plan.command) > 0)
-        first = (nz[0] if nz.size else 0) * self.sample_time_s
-        earliest = first + 0.02
-        if math.isfinite(self._earliest_contact_s):
-            earliest = max(earliest, self._earliest_contact_s)
+        earliest = self._earliest_plausible_s(plan)
         if t_start < earliest:
             log.warning("contact detected at %.3f s, before the earliest plausible %.3f s: "
                         "not used", t_start, earliest)

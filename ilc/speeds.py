@@ -38,19 +38,25 @@ HELD_FRACTION = 0.5
 """A speed whose non-zero samples repeat the previous one this often is period-timed."""
 
 
-def held_fraction(speed_rad_s: np.ndarray) -> float:
-    """Fraction of the non-zero samples that repeat the previous sample exactly."""
+def held_fraction(speed_rad_s: np.ndarray, max_speed_rad_s: float = math.inf) -> float:
+    """Fraction of the non-zero samples (below ``max_speed_rad_s``, rad/s) that repeat the
+    previous sample exactly."""
     w = np.asarray(speed_rad_s, dtype=float)
     if w.size < 2:
         return 0.0
-    moving = w[1:] != 0
+    moving = (w[1:] != 0) & (np.abs(w[1:]) < max_speed_rad_s)
     same = (np.diff(w) == 0) & moving
     return float(same.sum() / max(int(moving.sum()), 1))
 
 
-def is_period_timed(speed_rad_s: np.ndarray) -> bool:
-    """Whether a speed record looks like a held, edge-updated (period-timed) reading."""
-    return held_fraction(speed_rad_s) > HELD_FRACTION
+def is_period_timed(speed_rad_s: np.ndarray, max_speed_rad_s: float = math.inf) -> bool:
+    """Whether a speed record looks like a held, edge-updated (period-timed) reading.
+
+    ``max_speed_rad_s`` judges it on the slower samples only: a fine tooth wheel at speed
+    gives a new reading nearly every sample, like an encoder, but holds its readings for
+    many samples at low speed, where an encoder's still change every sample.
+    """
+    return held_fraction(speed_rad_s, max_speed_rad_s) > HELD_FRACTION
 
 
 def retime_period_speed(t_s: np.ndarray, speed_rad_s: np.ndarray) -> np.ndarray:

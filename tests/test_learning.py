@@ -6,7 +6,13 @@ import math
 import numpy as np
 import pytest
 
-from ilc.contact import crossing_time, detect_contact, slip_at, slip_rate_per_s
+from ilc.contact import (
+    crossing_time,
+    detect_contact,
+    piston_stop_time,
+    slip_at,
+    slip_rate_per_s,
+)
 from ilc.laws import (
     LearningLaws,
     P1StepScaling,
@@ -230,6 +236,70 @@ def test_contact_detected_from_noisy_encoder_speeds(seed, alpha_peak, rise_s, to
 def test_no_contact_detected_when_the_slip_never_drops():
     t, w_in, w_out = synthetic_speeds(10.0, 1.0, 1.0, 0.02, 0, duration=0.3)
     assert math.isnan(detect_contact(t, w_in, w_out))
+
+
+def fill_pressure(t_stop=0.15, jump_bar=1.0, current_rises=False, seed=0, ts=1e-3):
+    """Line pressure of a fill at a constant command: the valve's step at the start, the
+    stroke's slow rise, the piston's stop (a jump over 5 ms), sensor noise 0.02 bar; and
+    the loop's current, flat unless ``current_rises`` (a loop that drives the jump)."""
+    t = np.arange(int(0.4 / ts)) * ts
+    p = np.where(t < 0.005, 0.0, 5.0 + 2.0 * (t - 0.005))  # stroking: 2 bar/s
+    p = p + jump_bar * np.clip((t - t_stop) / 0.005, 0.0, 1.0)
+    p = p + 0.02 * np.random.default_rng(seed).standard_normal(t.size)
+    cur = np.where(t < 0.003, 0.0, 0.55) + 1e-4 * np.sin(40 * t)
+    if current_rises:
+        cur = cur + 0.05 * np.clip((t - t_stop + 0.01) / 0.01, 0.0, 1.0)
+    return t, p, cur
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_the_piston_stop_is_read_from_a_pressure_jump_the_valve_did_not_cause(seed):
+    t, p, cur = fill_pressure(t_stop=0.1523, seed=seed)
+    assert piston_stop_time(t, p, cur, after_s=0.02) == pytest.approx(0.1523, abs=0.0015)
+
+
+def test_no_piston_stop_where_the_valve_drove_the_rise_or_the_rise_is_small():
+    t, p, cur = fill_pressure(current_rises=True)
+    assert math.isnan(piston_stop_time(t, p, cur, after_s=0.02))  # the loop pushed it
+    t, p, cur = fill_pressure(jump_bar=0.15)
+    assert math.isnan(piston_stop_time(t, p, cur, after_s=0.02))  # below 0.3 bar
+    t, p, cur = fill_pressure()
+    assert math.isnan(piston_stop_time(t, p, cur, after_s=0.02, before_s=0.14))  # outside
+    assert math.isnan(piston_stop_time(t, p, np.zeros_like(cur), after_s=0.02))  # no current
+    # the valve's own step at the start and the stroke's slow rise are no stop
+    t, p, cur = fill_pressure(jump_bar=0.0)
+    assert math.isnan(piston_stop_time(t, p, cur, after_s=0.0))
+    # NaN samples are bridged, a record of NaN has no stop
+    t, p, cur = fill_pressure(t_stop=0.2)
+    p[100:110] = np.nan
+    assert piston_stop_time(t, p, cur, after_s=0.02) == pytest.approx(0.2, abs=0.0015)
+    assert math.isnan(piston_stop_time(t, np.full_like(p, np.nan), cur, after_s=0.02))
+
+
+@pytest.mark.parametrize(("preset", "stop"), [("transmission", True), ("default", False)])
+def test_the_controller_takes_the_piston_stop_where_the_output_wheel_reads_zero(preset, stop):
+    """A fill pulse held into the plates: with tooth wheels (zero until two edges) the
+    contact is the piston's stop in the line pressure, within 2 ms of the true contact;
+    with encoders (which read the creeping hub) the speeds' estimate, unchanged."""
+    from experiments.campaign import new_campaign
+    from ilc.controller import Plan
+    from ilc.speeds import condition_measurement
+    from plant import bench_preset
+
+    bench, state = new_campaign(iterations=1, temperature_c=40.0, inertia_kgm2=8.4, seed=1,
+                                bench_config=bench_preset(preset))
+    ctl = state.controller
+    cmd = np.concatenate([np.full(40, 8.0), np.full(30, 4.0), np.linspace(4.0, 12.0, 60),
+                          np.full(80, 12.0)])
+    e = bench.engage(cmd, 0.01, kind="pressure")
+    report = ctl.initialise(Plan(result=None, used=None, command=cmd), e.measurement)
+    m = condition_measurement(e.measurement)
+    speeds = detect_contact(m.t, m.speed_in_rad_s, m.speed_out_rad_s)
+    if stop:
+        assert report.t_start_s == pytest.approx(e.truth.contact_time_s, abs=0.002)
+        assert report.t_start_s != speeds
+    else:
+        assert report.t_start_s == speeds
 
 
 def test_slip_rate_is_the_rate_of_fall():
