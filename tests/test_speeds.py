@@ -47,6 +47,18 @@ def test_constant_acceleration_from_rest_is_re_timed_to_the_true_speed():
     assert np.flatnonzero(retimed > 0)[0] < first
 
 
+def test_a_fine_wheel_at_speed_is_told_from_an_encoder_by_its_slow_samples():
+    """120 teeth driven up to 50 rad/s: at speed a new reading nearly every sample, so the
+    whole record looks like an encoder's; below half the speed it holds its readings."""
+    t = np.arange(0.0, 1.5, 1e-3)
+    speed = np.where(t > 0.1, np.minimum(80.0 * (t - 0.1), 50.0), 0.0)
+    held = period_sensor(t, np.cumsum(speed) * 1e-3, teeth=120)
+    assert not is_period_timed(held)
+    assert is_period_timed(held, max_speed_rad_s=25.0)
+    e = make_bench(seed=1).engage(np.full(100, 0.6), 0.01, kind="current")
+    assert not is_period_timed(e.measurement.speed_out_rad_s, max_speed_rad_s=25.0)
+
+
 def test_encoders_pass_unchanged():
     e = make_bench(seed=1).engage(np.full(100, 0.6), 0.01, kind="current")
     m = e.measurement
