@@ -671,21 +671,19 @@ class LearningController:
         first reading (the torque has moved the hub by then); where the piston arrived too
         gently to show, the speeds tell.
         """
-        t_speed = detect_contact(conditioned.t, conditioned.speed_in_rad_s,
-                                 conditioned.speed_out_rad_s)
         w = np.asarray(raw.speed_out_rad_s, dtype=float)
-        slow = 0.5 * float(np.nanmedian(np.abs(raw.speed_in_rad_s)))
         moving = np.flatnonzero(w > 0)
-        if moving.size == 0 or moving[0] == 0 or not is_period_timed(w, slow):
-            return t_speed
-        t_stop = piston_stop_time(raw.t, raw.pressure_bar, raw.current_a,
-                                  after_s=self._earliest_plausible_s(plan),
-                                  before_s=float(raw.t[moving[0]]))
-        if not math.isfinite(t_stop):
-            return t_speed
-        log.debug("contact from the piston's stop in the line pressure: %.3f s (speeds: "
-                  "%.3f s)", t_stop, t_speed)
-        return t_stop
+        if (moving.size and moving[0] > 0
+                and is_period_timed(w, 0.5 * float(np.median(np.abs(raw.speed_in_rad_s))))):
+            t_stop = piston_stop_time(raw.t, raw.pressure_bar, raw.current_a,
+                                      after_s=self._earliest_plausible_s(plan),
+                                      before_s=float(raw.t[moving[0]]))
+            if math.isfinite(t_stop):
+                log.debug("contact from the piston's stop in the line pressure: %.3f s",
+                          t_stop)
+                return t_stop
+        return detect_contact(conditioned.t, conditioned.speed_in_rad_s,
+                              conditioned.speed_out_rad_s)
 
     def _earliest_plausible_s(self, plan: Plan) -> float:
         """Earliest plausible contact of ``plan``'s engagement, s (see _plausible_contact)."""
