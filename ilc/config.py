@@ -263,13 +263,34 @@ class UpdateGate:
     worse; a model that, fitted to the batch, explains it worse than its mean (NRMSE fit
     below 0 %) says the batch is not what the model structure describes: a faulty sensor,
     a fault the plausibility layer missed. Refusals are logged and counted.
+
+    ``restart_after`` (an extension; None: off): where the gate has refused a model in that
+    many engagements in a row and each time the current model fitted the batch below the
+    floor too, it is the model, not the data, that is wrong (the plant changed: a heavier
+    load, another oil); the model is then re-identified from the last engagement alone, as
+    from the first one, and taken where that fit reaches ``restart_fit_pct`` (one
+    engagement must explain itself well to replace the memory: the filling-pressure model,
+    which fits 25-55 % at best, re-identified from one engagement after a step from 40 to
+    70 C fits 7-9 % and plans worse than the old one). Updates weighted by the old model's
+    memory cannot leave it: after a step of the load inertia from 8.4 to 28.6 kg m2 the
+    slip model fitted the new engagements at -350 % and its updates at -165 %, refused for
+    good, and the clutch no longer synchronised within the record; re-identified, it fits
+    90 %.
     """
 
     min_fit_pct: float = 0.0
+    restart_after: int | None = 2
+    restart_fit_pct: float = 50.0
 
     def __post_init__(self) -> None:
         _need(self, "min_fit_pct", _finite(self.min_fit_pct) and self.min_fit_pct < 100,
               "a number below 100")
+        _need(self, "restart_after", self.restart_after is None
+              or (isinstance(self.restart_after, int) and not isinstance(self.restart_after, bool)
+                  and self.restart_after >= 1), "an integer >= 1 or None")
+        _need(self, "restart_fit_pct", _finite(self.restart_fit_pct)
+              and self.min_fit_pct <= self.restart_fit_pct < 100,
+              "a number from min_fit_pct to below 100")
 
 
 @dataclass(frozen=True)

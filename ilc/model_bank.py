@@ -56,33 +56,47 @@ class ModelBank:
 
     def __init__(self, config: ControllerConfig) -> None:
         self.config = config
-        est = config.estimation
-        ts = config.sample_time_s
-        # a pressure command: the inner loop makes p follow the command at DC (no offset);
-        # a current command: the pressure models start at the valve's dead zone (if known)
-        u0 = 0.0
-        if config.command_kind == "current" and config.valve_dead_zone is not None:
-            u0 = config.valve_dead_zone.current_a
-        radius = 0.999 if config.pressure_poles is None else config.pressure_poles.radius
-        common = dict(sample_time_s=ts, forgetting=est.forgetting, passes=est.passes)
-        self.filling_pressure = BatchRecursiveOE(est.nb, est.nf, est.nk, offset="fixed",
-                                                 u_offset=u0, stability_radius=radius,
-                                                 **common)
-        self.slip_pressure = BatchRecursiveOE(est.nb, est.nf, est.nk, offset="fixed",
-                                              u_offset=u0, stability_radius=radius, **common)
-        # the slip estimates its kiss point (an input offset)
-        si = config.slip_integrator
-        if si is not None:
-            self.slip = BatchRecursiveOE(si.nb, est.nf - 1, est.nk, offset="input",
-                                         stability_radius=0.999, **common)
-        else:
-            self.slip = BatchRecursiveOE(est.nb, est.nf, est.nk, offset="input", y_offset=1.0,
-                                         stability_radius=0.999, **common)
+        self.filling_pressure, self.slip_pressure, self.slip = (
+            self.new_estimator(name) for name in PHASES)
         self._cache: tuple[tuple, ModelSet | None] = ((), None)
         self.version = 0
         """Counts updates and restores: equal versions mean equal estimator states."""
         self.refused = dict.fromkeys(PHASES, 0)
         """Updates refused per model (by the estimator or the update gate, or an error)."""
+        self.mismatch = dict.fromkeys(PHASES, 0)
+        """Engagements in a row in which the update gate refused a model whose current
+        model fitted the batch below the gate's floor too (:class:`~ilc.config.UpdateGate`,
+        ``restart_after``)."""
+        self.reidentified = dict.fromkeys(PHASES, 0)
+        """Models re-identified from one engagement alone, per model."""
+
+    def new_estimator(self, name: str) -> BatchRecursiveOE:
+        """A fresh estimator of model ``name`` (one of :data:`PHASES`), with no memory.
+
+        A pressure command: the inner loop makes p follow the command at DC (no offset); a
+        current command: the pressure models start at the valve's dead zone (if known). The
+        slip estimates its kiss point (an input offset), as a slip-rate model with the
+        :class:`~ilc.config.SlipIntegrator`.
+        """
+        config = self.config
+        est = config.estimation
+        common = dict(sample_time_s=config.sample_time_s, forgetting=est.forgetting,
+                      passes=est.passes)
+        if name in ("filling_pressure", "slip_pressure"):
+            u0 = 0.0
+            if config.command_kind == "current" and config.valve_dead_zone is not None:
+                u0 = config.valve_dead_zone.current_a
+            radius = 0.999 if config.pressure_poles is None else config.pressure_poles.radius
+            return BatchRecursiveOE(est.nb, est.nf, est.nk, offset="fixed", u_offset=u0,
+                                    stability_radius=radius, **common)
+        if name != "slip":
+            raise ValueError(f"unknown model {name!r}; expected one of {', '.join(PHASES)}")
+        si = config.slip_integrator
+        if si is not None:
+            return BatchRecursiveOE(si.nb, est.nf - 1, est.nk, offset="input",
+                                    stability_radius=0.999, **common)
+        return BatchRecursiveOE(est.nb, est.nf, est.nk, offset="input", y_offset=1.0,
+                                stability_radius=0.999, **common)
 
     # -- the models ---------------------------------------------------------------------------
     def estimators(self) -> tuple[BatchRecursiveOE, BatchRecursiveOE, BatchRecursiveOE]:
@@ -108,6 +122,7 @@ class ModelBank:
         """The three estimators' states, JSON-safe (:meth:`load_state_dict` restores them
         exactly); also what the controller reverts to."""
         return {"version": self.version, "refused": dict(self.refused),
+                "mismatch": dict(self.mismatch), "reidentified": dict(self.reidentified),
                 "estimators": [e.state_dict() for e in self.estimators()]}
 
     def load_state_dict(self, state: dict) -> None:
@@ -125,8 +140,38 @@ class ModelBank:
                                  f"{(old.nb, old.nf, old.nk)}")
         self.filling_pressure, self.slip_pressure, self.slip = ests
         self.version = int(state.get("version", self.version)) + 1
-        self.refused.update({k: int(v) for k, v in state.get("refused", {}).items()
-                             if k in self.refused})
+        for counts, key in ((self.refused, "refused"), (self.mismatch, "mismatch"),
+                            (self.reidentified, "reidentified")):
+            counts.update({k: int(v) for k, v in state.get(key, {}).items() if k in counts})
+
+    def _reidentify(self, name: str, u: np.ndarray, y: np.ndarray, kwargs: dict,
+                    gate) -> str | None:
+        """Model ``name`` re-identified from this batch alone (a fresh estimator), where its
+        fit clears the gate's floor; the outcome for the update report (None: not taken)."""
+        n = self.mismatch[name]
+        fresh = self.new_estimator(name)
+        try:
+            fresh.update(u, y, **kwargs)
+        except ValueError as exc:
+            log.warning("%s model: re-identification from this engagement failed (%s)",
+                        name, exc)
+            return None
+        rep = fresh.last_report
+        if not (rep.accepted and fresh.model is not None
+                and rep.fit_after_pct >= gate.restart_fit_pct):
+            log.warning("%s model: re-identified from this engagement alone it fits %.1f %%, "
+                        "below the %.1f %% that would replace its memory; the current model "
+                        "stays", name, rep.fit_after_pct, gate.restart_fit_pct)
+            return None
+        setattr(self, name, fresh)
+        self.mismatch[name] = 0
+        self.reidentified[name] += 1
+        log.warning("%s model re-identified from this engagement alone (fit %.1f %%): the "
+                    "current model fitted the last %d engagements below the gate's %.1f %% "
+                    "and so did its updates (the plant changed?)", name, rep.fit_after_pct,
+                    n, gate.min_fit_pct)
+        return (f"re-identified: fit {rep.fit_after_pct:.1f} % from this engagement alone "
+                f"(the model fitted {n} engagements in a row below the gate's floor)")
 
     # -- derived quantities ---------------------------------------------------------------
     def kiss_point_bar(self) -> float:
@@ -225,7 +270,14 @@ class ModelBank:
                             rep.fit_after_pct, gate.min_fit_pct, self.refused[name])
                 out[name] = (f"refused: fit {rep.fit_after_pct:.1f} % below the gate's "
                              f"{gate.min_fit_pct:.1f} %")
+                # the current model fits the batch below the floor too: it no longer
+                # describes the plant, or the batch is faulty; in a row, the plant changed
+                both = not rep.fit_before_pct >= gate.min_fit_pct
+                self.mismatch[name] = self.mismatch[name] + 1 if both else 0
+                if gate.restart_after is not None and self.mismatch[name] >= gate.restart_after:
+                    out[name] = self._reidentify(name, sg.u, y, kwargs, gate) or out[name]
                 continue
+            self.mismatch[name] = 0
             if not rep.accepted:
                 self.refused[name] += 1
             out[name] = (f"{'accepted' if rep.accepted else 'kept'}: fit "

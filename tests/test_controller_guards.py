@@ -186,3 +186,62 @@ def test_a_stalling_lp_does_not_end_the_learning():
                    .measurement)
     first = ctl.plan()
     assert not first.fallback and first.result.status == "optimal"
+
+
+def _inertia_step_campaign(gate):
+    """Tuning campaign seed 1000 at 40 C: the load inertia steps from 8.4 to 28.6 kg m2 at
+    engagement 4; 8 optimised engagements."""
+    from dataclasses import replace
+
+    from experiments.campaign import new_campaign, run_campaign
+    from experiments.faults import FaultyBench, PlantStep
+
+    cfg = replace(presets.default(), update_gate=gate)
+    bench, state = new_campaign(iterations=8, temperature_c=40.0, inertia_kgm2=8.4, seed=1000,
+                                controller_config=cfg)
+    fb = FaultyBench(bench, {}, plant_steps=[PlantStep(4, {"inertia_kgm2": 28.6})])
+    state = run_campaign(fb, state=state, plots=False)
+    return state.rows, state.controller
+
+
+def test_a_model_the_plant_has_left_is_reidentified(caplog):
+    """After the inertia step the slip model fits the new engagements far below zero and
+    so do its updates, which its memory holds near the old load: refused for good, the
+    plans stay those of the light load and the clutch no longer locks within the record.
+    Refused twice in a row with the current model below the floor too, the slip model is
+    re-identified from the last engagement alone; the clutch locks again from the next
+    engagement on, and the new model predicts the engagements it plans well."""
+    from ilc.config import UpdateGate
+
+    with caplog.at_level(logging.WARNING, logger="ilc"):
+        rows, ctl = _inertia_step_campaign(UpdateGate())
+    bank = ctl.bank
+    assert bank.reidentified == {"filling_pressure": 0, "slip_pressure": 0, "slip": 1}
+    msgs = [r.getMessage() for r in caplog.records if "re-identified from this" in r.getMessage()]
+    assert len(msgs) == 1 and msgs[0].startswith("slip model")
+    t = [float(r["engagement_time_s"]) for r in rows]
+    assert all(math.isfinite(x) for x in t[6:]), t  # re-identified after engagement 5
+    assert all(float(r["slip_fit_pct"]) > 70.0 for r in rows[7:]), \
+        [r["slip_fit_pct"] for r in rows]
+    assert float(rows[-1]["max_abs_jerk"]) <= float(rows[-1]["jerk_limit"])
+    # the counts survive a checkpoint
+    again = type(bank)(bank.config)
+    again.load_state_dict(bank.state_dict())
+    assert again.reidentified == bank.reidentified and again.mismatch == bank.mismatch
+
+    # without the restart: refused for good, and never synchronised again
+    rows0, ctl0 = _inertia_step_campaign(UpdateGate(restart_after=None))
+    assert ctl0.bank.reidentified["slip"] == 0 and ctl0.bank.refused["slip"] >= 4
+    assert not any(math.isfinite(float(r["engagement_time_s"])) for r in rows0[4:])
+
+
+def test_the_update_gate_restart_settings_are_checked():
+    from ilc.config import UpdateGate
+
+    for bad in (0, -1, 1.5, True):
+        with pytest.raises(ValueError, match="restart_after"):
+            UpdateGate(restart_after=bad)
+    for bad in (-1.0, 100.0, math.nan):
+        with pytest.raises(ValueError, match="restart_fit_pct"):
+            UpdateGate(restart_fit_pct=bad)
+    assert UpdateGate(restart_after=None).restart_after is None
