@@ -66,3 +66,17 @@ def test_converged_again_after_a_plant_step(name):
     rows, _, _ = run_case(N, steps=[PlantStep(STEP_AT, STEPS[name])])
     conv = converged_iteration([r for r in rows if r["iteration"] >= STEP_AT])
     assert conv is not None and conv - STEP_AT <= STEP_RECOVERY, conv
+
+
+def test_the_wider_plant_step_table_runs_its_steps():
+    """``--step-seeds``: one step of the wider table on one campaign seed, as the README's
+    plant-step line is made (a longer piston stroke: the controller re-learns the fill)."""
+    from experiments.examples.fault_table import WIDE_STEPS, main, wide_step_row
+
+    assert set(WIDE_STEPS) >= {"inertia 8.4 -> 28.6 kg m2", "oil 40 -> 70 C"}
+    r = wide_step_row("piston stroke + 20 %", 8, range(1))
+    assert len(r["conv"]) == len(r["jerk_ratio"]) == len(r["unsynchronised"]) == 1
+    assert r["unsynchronised"] == [0] and r["conv"][0] is not None
+    assert 0.0 < r["jerk_ratio"][0] < 5.0
+    with pytest.raises(SystemExit):
+        main(["--iterations", "3"])

@@ -7,7 +7,10 @@ seed 0, compound pressure loop), with :class:`experiments.faults.FaultyBench` ar
   after the clean campaign's convergence iteration, so that "the one before the fault" is a
   converged engagement; the middle of the campaign) and (b) in the feed-forward engagement
   (index 0);
-* a temperature step (40 -> 70 C) and an inertia step (8.4 -> 28.6 kg m2) at engagement 4.
+* a temperature step (40 -> 70 C) and an inertia step (8.4 -> 28.6 kg m2) at engagement 4;
+* with ``--step-seeds N``, a wider table of plant steps at engagement 4 (:data:`WIDE_STEPS`:
+  the load inertia up and down, the oil temperature up and down, the friction worn or
+  grabbier, a longer piston stroke) over campaign seeds 0..N-1, one summary line each.
 
 Per case it prints what the controller did in the faulty engagement and the next ones
 (``lp_status``, ``fallback``, gamma, p1, engagement time, jerk, the model updates of its
@@ -26,7 +29,7 @@ The verdict:
 The controller is :class:`ilc.LearningController` with its plausibility layer
 (:mod:`ilc.plausibility`) in front of ``learn()``.
 
-Run:  python -m experiments.examples.fault_table [--iterations 12]
+Run:  python -m experiments.examples.fault_table [--iterations 12] [--step-seeds N]
 """
 
 from __future__ import annotations
@@ -58,6 +61,19 @@ a stuck pressure sensor with noise, NaN) and the other kinds."""
 
 STEPS = {"step 40->70 C": {"temperature_c": 70.0}, "step 8.4->28.6 kg m2": {"inertia_kgm2": 28.6}}
 STEP_AT = 4
+WIDE_STEPS: dict[str, tuple[float, float, dict]] = {
+    "inertia 8.4 -> 28.6 kg m2": (40.0, 8.4, {"inertia_kgm2": 28.6}),
+    "inertia 28.6 -> 8.4 kg m2": (40.0, 28.6, {"inertia_kgm2": 8.4}),
+    "inertia 8.4 -> 14 kg m2": (40.0, 8.4, {"inertia_kgm2": 14.0}),
+    "oil 40 -> 70 C": (40.0, 8.4, {"temperature_c": 70.0}),
+    "oil 70 -> 40 C": (70.0, 8.4, {"temperature_c": 40.0}),
+    "friction x 0.8 (worn)": (40.0, 8.4, {"friction_mu_scale": 0.8}),
+    "friction x 1.2": (40.0, 8.4, {"friction_mu_scale": 1.2}),
+    "piston stroke + 20 %": (40.0, 8.4, {"piston_gap_m": 1.2}),
+}
+"""The wider plant-step table (``--step-seeds``): start temperature (C), start inertia
+(kg m2) and the changes at engagement :data:`STEP_AT` (``piston_gap_m`` as a factor on the
+start bench's)."""
 RECOVERY = 3
 """Clean engagements allowed after a fault to be back (jerk and engagement time)."""
 STEP_RECOVERY = 5
@@ -78,12 +94,13 @@ class RecordingController(LearningController):
         return report
 
 
-def run_case(iterations: int, faults=None, steps=()) -> tuple[list[dict], list,
-                                                                         list[Engagement]]:
+def run_case(iterations: int, faults=None, steps=(), *, temperature_c: float = 40.0,
+             inertia_kgm2: float = 8.4, seed: int = 0
+             ) -> tuple[list[dict], list, list[Engagement]]:
     """One campaign; returns its rows, the learn reports and the engagements (as the
     controller saw them)."""
-    bench, state = new_campaign(iterations=iterations, temperature_c=40.0, inertia_kgm2=8.4,
-                                seed=0)
+    bench, state = new_campaign(iterations=iterations, temperature_c=temperature_c,
+                                inertia_kgm2=inertia_kgm2, seed=seed)
     state.controller = RecordingController(state.controller.config)
     seen: list[Engagement] = []
     fb = FaultyBench(bench, faults or {}, plant_steps=steps)
@@ -126,10 +143,50 @@ def back_at(rows: list[dict], after: int, t_ref: float) -> int | None:
     return first
 
 
+def wide_step_row(name: str, iterations: int, seeds: range) -> dict:
+    """One :data:`WIDE_STEPS` step over campaign ``seeds``: per seed the convergence
+    iteration from the step on (None: none), the final jerk over its limit and the
+    engagements after the step that did not synchronise."""
+    from plant import BenchConfig
+
+    temperature, inertia, changes = WIDE_STEPS[name]
+    changes = dict(changes)
+    if "piston_gap_m" in changes:
+        changes["piston_gap_m"] *= BenchConfig().piston_gap_m
+    out = {"conv": [], "jerk_ratio": [], "unsynchronised": []}
+    for seed in seeds:
+        rows, _, _ = run_case(iterations, steps=[PlantStep(STEP_AT, changes)],
+                              temperature_c=temperature, inertia_kgm2=inertia, seed=seed)
+        out["conv"].append(converged_iteration([r for r in rows if r["iteration"] >= STEP_AT]))
+        out["jerk_ratio"].append(float(rows[-1]["max_abs_jerk"]) / float(rows[-1]["jerk_limit"]))
+        out["unsynchronised"].append(sum(not math.isfinite(float(r["engagement_time_s"]))
+                                         for r in rows[STEP_AT:]))
+    return out
+
+
+def _wide_table(iterations: int, n_seeds: int) -> None:
+    seeds = range(n_seeds)
+    print(f"\nplant steps at engagement {STEP_AT}, campaign seeds 0-{n_seeds - 1}, "
+          f"{iterations} iterations: converged again within {STEP_RECOVERY} engagements / "
+          f"final engagement within the jerk limit / never synchronised again")
+    for name in WIDE_STEPS:
+        r = wide_step_row(name, iterations, seeds)
+        back = sum(c is not None and c - STEP_AT <= STEP_RECOVERY for c in r["conv"])
+        within = sum(x <= 1.0 for x in r["jerk_ratio"])
+        lost = sum(u >= iterations - STEP_AT for u in r["unsynchronised"])
+        print(f"  {name:<26} {back}/{n_seeds}  {within}/{n_seeds}  {lost}/{n_seeds}   "
+              f"converged at {r['conv']}, final jerk / limit "
+              f"{[round(x, 2) for x in r['jerk_ratio']]}")
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--iterations", type=int, default=12)
+    ap.add_argument("--step-seeds", type=int, default=0, metavar="N",
+                    help="also the wider plant-step table over campaign seeds 0..N-1")
     args = ap.parse_args(argv)
+    if args.iterations < STEP_AT + 2 or args.step_seeds < 0:
+        ap.error(f"--iterations must be at least {STEP_AT + 2} and --step-seeds >= 0")
     logging.basicConfig(level=logging.ERROR)
     n = args.iterations
     t0 = time.perf_counter()
@@ -178,6 +235,9 @@ def main(argv: list[str] | None = None) -> int:
         for r in rows[STEP_AT:]:
             print(f"   it {r['iteration']:>2}: {_row(r)}")
     print(f"\n{passed} of {total} cases pass ({time.perf_counter() - t0:.0f} s)")
+    if args.step_seeds:
+        _wide_table(n, args.step_seeds)
+        print(f"({time.perf_counter() - t0:.0f} s in all)")
     return 0
 
 
