@@ -268,14 +268,11 @@ class UpdateGate:
     many engagements in a row and each time the current model fitted the batch below the
     floor too, it is the model, not the data, that is wrong (the plant changed: a heavier
     load, another oil); the model is then re-identified from the last engagement alone, as
-    from the first one, and taken where that fit reaches ``restart_fit_pct`` (one
-    engagement must explain itself well to replace the memory: the filling-pressure model,
-    which fits 25-55 % at best, re-identified from one engagement after a step from 40 to
-    70 C fits 7-9 % and plans worse than the old one). Updates weighted by the old model's
-    memory cannot leave it: after a step of the load inertia from 8.4 to 28.6 kg m2 the
-    slip model fitted the new engagements at -350 % and its updates at -165 %, refused for
-    good, and the clutch no longer synchronised within the record; re-identified, it fits
-    90 %.
+    from the first one, and taken where that fit reaches ``restart_fit_pct`` and the floor
+    (one engagement must explain itself well to replace the memory; the filling-pressure
+    model, which fits 25-55 % at best, rarely does). Why: updates weighted by the old
+    model's memory cannot leave it, and a gate that refuses them for good leaves the plans
+    those of the old plant (docs/design-notes.md, "A model the plant has left").
     """
 
     min_fit_pct: float = 0.0
@@ -289,8 +286,7 @@ class UpdateGate:
               or (isinstance(self.restart_after, int) and not isinstance(self.restart_after, bool)
                   and self.restart_after >= 1), "an integer >= 1 or None")
         _need(self, "restart_fit_pct", _finite(self.restart_fit_pct)
-              and self.min_fit_pct <= self.restart_fit_pct < 100,
-              "a number from min_fit_pct to below 100")
+              and self.restart_fit_pct < 100, "a number below 100")
 
 
 @dataclass(frozen=True)

@@ -16,7 +16,7 @@ import numpy as np
 
 from identification import BatchRecursiveOE, OutputErrorModel
 from identification.segments import split_engagement
-from ilc.config import ControllerConfig
+from ilc.config import ControllerConfig, UpdateGate
 from ilc.lowlevel import ModelSet
 
 log = logging.getLogger("ilc")
@@ -145,10 +145,12 @@ class ModelBank:
             counts.update({k: int(v) for k, v in state.get(key, {}).items() if k in counts})
 
     def _reidentify(self, name: str, u: np.ndarray, y: np.ndarray, kwargs: dict,
-                    gate) -> str | None:
+                    gate: UpdateGate) -> str | None:
         """Model ``name`` re-identified from this batch alone (a fresh estimator), where its
-        fit clears the gate's floor; the outcome for the update report (None: not taken)."""
+        fit reaches ``gate.restart_fit_pct`` and the gate's floor; the outcome for the
+        update report (None: not taken, the current model stays)."""
         n = self.mismatch[name]
+        need = max(gate.restart_fit_pct, gate.min_fit_pct)
         fresh = self.new_estimator(name)
         try:
             fresh.update(u, y, **kwargs)
@@ -157,11 +159,10 @@ class ModelBank:
                         name, exc)
             return None
         rep = fresh.last_report
-        if not (rep.accepted and fresh.model is not None
-                and rep.fit_after_pct >= gate.restart_fit_pct):
+        if not (rep.accepted and fresh.model is not None and rep.fit_after_pct >= need):
             log.warning("%s model: re-identified from this engagement alone it fits %.1f %%, "
                         "below the %.1f %% that would replace its memory; the current model "
-                        "stays", name, rep.fit_after_pct, gate.restart_fit_pct)
+                        "stays", name, rep.fit_after_pct, need)
             return None
         setattr(self, name, fresh)
         self.mismatch[name] = 0

@@ -241,7 +241,9 @@ def test_the_update_gate_restart_settings_are_checked():
     for bad in (0, -1, 1.5, True):
         with pytest.raises(ValueError, match="restart_after"):
             UpdateGate(restart_after=bad)
-    for bad in (-1.0, 100.0, math.nan):
+    for bad in (100.0, math.nan, math.inf):
         with pytest.raises(ValueError, match="restart_fit_pct"):
             UpdateGate(restart_fit_pct=bad)
     assert UpdateGate(restart_after=None).restart_after is None
+    # a user's higher floor does not clash with the restart's default
+    assert UpdateGate(min_fit_pct=60.0).restart_fit_pct == 50.0
