@@ -8,9 +8,10 @@ seed 0, compound pressure loop), with :class:`experiments.faults.FaultyBench` ar
   converged engagement; the middle of the campaign) and (b) in the feed-forward engagement
   (index 0);
 * a temperature step (40 -> 70 C) and an inertia step (8.4 -> 28.6 kg m2) at engagement 4;
-* with ``--step-seeds N``, a wider table of plant steps at engagement 4 (:data:`WIDE_STEPS`:
-  the load inertia up and down, the oil temperature up and down, the friction worn or
-  grabbier, a longer piston stroke) over campaign seeds 0..N-1, one summary line each.
+* with ``--step-seeds N``, a wider table of plant changes (:data:`WIDE_STEPS`: steps at
+  engagement 4 of the load inertia up and down, the oil temperature up and down, the
+  friction worn or grabbier, a longer piston stroke, and the oil warming from 40 to 70 C
+  over engagements 2-6) over campaign seeds 0..N-1, one summary line each.
 
 Per case it prints what the controller did in the faulty engagement and the next ones
 (``lp_status``, ``fallback``, gamma, p1, engagement time, jerk, the model updates of its
@@ -61,19 +62,22 @@ a stuck pressure sensor with noise, NaN) and the other kinds."""
 
 STEPS = {"step 40->70 C": {"temperature_c": 70.0}, "step 8.4->28.6 kg m2": {"inertia_kgm2": 28.6}}
 STEP_AT = 4
-WIDE_STEPS: dict[str, tuple[float, float, dict]] = {
-    "inertia 8.4 -> 28.6 kg m2": (40.0, 8.4, {"inertia_kgm2": 28.6}),
-    "inertia 28.6 -> 8.4 kg m2": (40.0, 28.6, {"inertia_kgm2": 8.4}),
-    "inertia 8.4 -> 14 kg m2": (40.0, 8.4, {"inertia_kgm2": 14.0}),
-    "oil 40 -> 70 C": (40.0, 8.4, {"temperature_c": 70.0}),
-    "oil 70 -> 40 C": (70.0, 8.4, {"temperature_c": 40.0}),
-    "friction x 0.8 (worn)": (40.0, 8.4, {"friction_mu_scale": 0.8}),
-    "friction x 1.2": (40.0, 8.4, {"friction_mu_scale": 1.2}),
-    "piston stroke + 20 %": (40.0, 8.4, {"piston_gap_m": 1.2}),
+WIDE_STEPS: dict[str, tuple[float, float, tuple[tuple[int, dict], ...]]] = {
+    "inertia 8.4 -> 28.6 kg m2": (40.0, 8.4, ((STEP_AT, {"inertia_kgm2": 28.6}),)),
+    "inertia 28.6 -> 8.4 kg m2": (40.0, 28.6, ((STEP_AT, {"inertia_kgm2": 8.4}),)),
+    "inertia 8.4 -> 14 kg m2": (40.0, 8.4, ((STEP_AT, {"inertia_kgm2": 14.0}),)),
+    "oil 40 -> 70 C": (40.0, 8.4, ((STEP_AT, {"temperature_c": 70.0}),)),
+    "oil 70 -> 40 C": (70.0, 8.4, ((STEP_AT, {"temperature_c": 40.0}),)),
+    "oil warming 40 -> 70 C": (40.0, 8.4, tuple((k, {"temperature_c": 40.0 + 6.0 * (k - 1)})
+                                               for k in range(2, 7))),
+    "friction x 0.8 (worn)": (40.0, 8.4, ((STEP_AT, {"friction_mu_scale": 0.8}),)),
+    "friction x 1.2": (40.0, 8.4, ((STEP_AT, {"friction_mu_scale": 1.2}),)),
+    "piston stroke + 20 %": (40.0, 8.4, ((STEP_AT, {"piston_gap_m": 1.2}),)),
 }
 """The wider plant-step table (``--step-seeds``): start temperature (C), start inertia
-(kg m2) and the changes at engagement :data:`STEP_AT` (``piston_gap_m`` as a factor on the
-start bench's)."""
+(kg m2) and the plant changes, each ``(engagement, changes)`` (``piston_gap_m`` as a factor
+on the start bench's). The warming oil goes up by 6 C an engagement from engagement 2 to 6
+(46 -> 70 C), a transmission's warm-up compressed into five engagements."""
 RECOVERY = 3
 """Clean engagements allowed after a fault to be back (jerk and engagement time)."""
 STEP_RECOVERY = 5
@@ -144,36 +148,42 @@ def back_at(rows: list[dict], after: int, t_ref: float) -> int | None:
 
 
 def wide_step_row(name: str, iterations: int, seeds: range) -> dict:
-    """One :data:`WIDE_STEPS` step over campaign ``seeds``: per seed the convergence
-    iteration from the step on (None: none), the final jerk over its limit and the
-    engagements after the step that did not synchronise."""
+    """One :data:`WIDE_STEPS` case over campaign ``seeds``: per seed the convergence
+    iteration from its last change on (None: none), the final jerk over its limit and the
+    engagements from its first change on that did not synchronise."""
     from plant import BenchConfig
 
     temperature, inertia, changes = WIDE_STEPS[name]
-    changes = dict(changes)
-    if "piston_gap_m" in changes:
-        changes["piston_gap_m"] *= BenchConfig().piston_gap_m
-    out = {"conv": [], "jerk_ratio": [], "unsynchronised": []}
+    steps = []
+    for at, ch in changes:
+        ch = dict(ch)
+        if "piston_gap_m" in ch:
+            ch["piston_gap_m"] *= BenchConfig().piston_gap_m
+        steps.append(PlantStep(at, ch))
+    first, last = min(st.at for st in steps), max(st.at for st in steps)
+    out = {"conv": [], "jerk_ratio": [], "unsynchronised": [], "last_change": last}
     for seed in seeds:
-        rows, _, _ = run_case(iterations, steps=[PlantStep(STEP_AT, changes)],
-                              temperature_c=temperature, inertia_kgm2=inertia, seed=seed)
-        out["conv"].append(converged_iteration([r for r in rows if r["iteration"] >= STEP_AT]))
+        rows, _, _ = run_case(iterations, steps=steps, temperature_c=temperature,
+                              inertia_kgm2=inertia, seed=seed)
+        out["conv"].append(converged_iteration([r for r in rows if r["iteration"] >= last]))
         out["jerk_ratio"].append(float(rows[-1]["max_abs_jerk"]) / float(rows[-1]["jerk_limit"]))
         out["unsynchronised"].append(sum(not math.isfinite(float(r["engagement_time_s"]))
-                                         for r in rows[STEP_AT:]))
+                                         for r in rows[first:]))
     return out
 
 
 def _wide_table(iterations: int, n_seeds: int) -> None:
     seeds = range(n_seeds)
-    print(f"\nplant steps at engagement {STEP_AT}, campaign seeds 0-{n_seeds - 1}, "
-          f"{iterations} iterations: converged again within {STEP_RECOVERY} engagements / "
-          f"final engagement within the jerk limit / never synchronised again")
+    print(f"\nplant changes (at engagement {STEP_AT} unless named), campaign seeds "
+          f"0-{n_seeds - 1}, {iterations} iterations: converged again within {STEP_RECOVERY} "
+          f"engagements of the last change / final engagement within the jerk limit / never "
+          f"synchronised again")
     for name in WIDE_STEPS:
         r = wide_step_row(name, iterations, seeds)
-        back = sum(c is not None and c - STEP_AT <= STEP_RECOVERY for c in r["conv"])
+        last = r["last_change"]
+        back = sum(c is not None and c - last <= STEP_RECOVERY for c in r["conv"])
         within = sum(x <= 1.0 for x in r["jerk_ratio"])
-        lost = sum(u >= iterations - STEP_AT for u in r["unsynchronised"])
+        lost = sum(u >= iterations - last for u in r["unsynchronised"])
         print(f"  {name:<26} {back}/{n_seeds}  {within}/{n_seeds}  {lost}/{n_seeds}   "
               f"converged at {r['conv']}, final jerk / limit "
               f"{[round(x, 2) for x in r['jerk_ratio']]}")
