@@ -148,9 +148,25 @@ def back_at(rows: list[dict], after: int, t_ref: float) -> int | None:
 
 
 def wide_step_row(name: str, iterations: int, seeds: range) -> dict:
-    """One :data:`WIDE_STEPS` case over campaign ``seeds``: per seed the convergence
-    iteration from its last change on (None: none), the final jerk over its limit and the
-    engagements from its first change on that did not synchronise."""
+    """One :data:`WIDE_STEPS` case over campaign ``seeds`` (the README's plant-step line).
+
+    Parameters
+    ----------
+    name : str
+        A key of :data:`WIDE_STEPS`.
+    iterations : int
+        Optimised engagements per campaign.
+    seeds : range
+        Campaign seeds (sensor noise) of the default simulated bench.
+
+    Returns
+    -------
+    dict
+        Per seed (lists): ``conv``, the convergence iteration on the rows from the last
+        change on (None: none); ``jerk_ratio``, the final engagement's jerk over its limit;
+        ``unsynchronised``, the engagements from the first change on that did not lock.
+        ``last_change``: the engagement of the last change.
+    """
     from plant import BenchConfig
 
     temperature, inertia, changes = WIDE_STEPS[name]
