@@ -71,7 +71,12 @@ def test_converged_again_after_a_plant_step(name):
 def test_the_wider_plant_step_table_runs_its_steps():
     """``--step-seeds``: one step of the wider table on one campaign seed, as the README's
     plant-step line is made (a longer piston stroke: the controller re-learns the fill)."""
-    from experiments.examples.fault_table import WIDE_STEPS, main, wide_step_row
+    from experiments.examples.fault_table import (
+        WIDE_STEPS,
+        main,
+        wide_step_counts,
+        wide_step_row,
+    )
 
     assert set(WIDE_STEPS) >= {"inertia 8.4 -> 28.6 kg m2", "oil 40 -> 70 C"}
     r = wide_step_row("piston stroke + 20 %", 8, range(1))
@@ -80,3 +85,8 @@ def test_the_wider_plant_step_table_runs_its_steps():
     assert 0.0 < r["jerk_ratio"][0] < 5.0
     with pytest.raises(SystemExit):
         main(["--iterations", "3"])
+    assert wide_step_counts(r, 8) == (1, int(r["jerk_ratio"][0] <= 1.0), 0)
+    # the counts: back within 5 of the last change, within the limit, never locked again
+    made_up = {"last_change": 4, "conv": [9, 10, None], "jerk_ratio": [0.9, 1.2, 3.0],
+               "unsynchronised": [0, 2, 9]}
+    assert wide_step_counts(made_up, 12) == (1, 1, 1)

@@ -164,7 +164,7 @@ def wide_step_row(name: str, iterations: int, seeds: range) -> dict:
     dict
         Per seed (lists): ``conv``, the convergence iteration on the rows from the last
         change on (None: none); ``jerk_ratio``, the final engagement's jerk over its limit;
-        ``unsynchronised``, the engagements from the first change on that did not lock.
+        ``unsynchronised``, the engagements from the last change on that did not lock.
         ``last_change``: the engagement of the last change.
     """
     from plant import BenchConfig
@@ -176,7 +176,7 @@ def wide_step_row(name: str, iterations: int, seeds: range) -> dict:
         if "piston_gap_m" in ch:
             ch["piston_gap_m"] *= BenchConfig().piston_gap_m
         steps.append(PlantStep(at, ch))
-    first, last = min(st.at for st in steps), max(st.at for st in steps)
+    last = max(st.at for st in steps)
     out = {"conv": [], "jerk_ratio": [], "unsynchronised": [], "last_change": last}
     for seed in seeds:
         rows, _, _ = run_case(iterations, steps=steps, temperature_c=temperature,
@@ -184,8 +184,20 @@ def wide_step_row(name: str, iterations: int, seeds: range) -> dict:
         out["conv"].append(converged_iteration([r for r in rows if r["iteration"] >= last]))
         out["jerk_ratio"].append(float(rows[-1]["max_abs_jerk"]) / float(rows[-1]["jerk_limit"]))
         out["unsynchronised"].append(sum(not math.isfinite(float(r["engagement_time_s"]))
-                                         for r in rows[first:]))
+                                         for r in rows[last:]))
     return out
+
+
+def wide_step_counts(row: dict, iterations: int) -> tuple[int, int, int]:
+    """Of a :func:`wide_step_row`: the campaigns converged again within
+    :data:`STEP_RECOVERY` engagements of the last change, those whose final engagement is
+    within the jerk limit, and those in which no engagement from the last change on locked
+    (``iterations`` optimised engagements, iteration 0 the feed-forward one)."""
+    last = row["last_change"]
+    back = sum(c is not None and c - last <= STEP_RECOVERY for c in row["conv"])
+    within = sum(x <= 1.0 for x in row["jerk_ratio"])
+    lost = sum(u == iterations + 1 - last for u in row["unsynchronised"])
+    return back, within, lost
 
 
 def _wide_table(iterations: int, n_seeds: int) -> None:
@@ -196,10 +208,7 @@ def _wide_table(iterations: int, n_seeds: int) -> None:
           f"synchronised again")
     for name in WIDE_STEPS:
         r = wide_step_row(name, iterations, seeds)
-        last = r["last_change"]
-        back = sum(c is not None and c - last <= STEP_RECOVERY for c in r["conv"])
-        within = sum(x <= 1.0 for x in r["jerk_ratio"])
-        lost = sum(u >= iterations - last for u in r["unsynchronised"])
+        back, within, lost = wide_step_counts(r, iterations)
         print(f"  {name:<26} {back}/{n_seeds}  {within}/{n_seeds}  {lost}/{n_seeds}   "
               f"converged at {r['conv']}, final jerk / limit "
               f"{[round(x, 2) for x in r['jerk_ratio']]}")
