@@ -418,7 +418,7 @@ def summary(state: CampaignState, validation=None) -> dict:
     it already (computed here otherwise).
     """
     from experiments.export import command_sent, git_commit, inverse_gamma_unit, package_version
-    from experiments.validation import validate_campaign, validation_columns
+    from experiments.validation import validation_columns
 
     src = "truth" if has_truth(state) else "sensors"
     all_rows = figure_rows(state)
@@ -431,7 +431,7 @@ def summary(state: CampaignState, validation=None) -> dict:
     measured = [_measured(r) for r in state.rows if r["iteration"] >= 1]
     conv_m = converged_iteration(measured)
     last_m = measured[-1] if measured else None
-    v = validation if validation is not None else (validate_campaign(state) if rows else None)
+    v = validation if validation is not None else (validation_of(state) if rows else None)
     val = validation_columns(v, int(last["iteration"])) if rows else {}
     cfg = state.controller.config
     m = state.meta
@@ -502,10 +502,10 @@ def provenance(state: CampaignState, validation=None) -> dict:
         were computed on (:func:`experiments.export.platform_info`).
     """
     from experiments.export import inverse_gamma_unit, platform_info
-    from experiments.validation import residual_summary, validate_campaign
+    from experiments.validation import residual_summary
     from ilc.config import to_dict
 
-    v = validation if validation is not None else validate_campaign(state)
+    v = validation if validation is not None else validation_of(state)
     m = state.meta
     bench = m.get("bench_config")
     described = {k: x for k, x in m.items() if k != "bench_config"}
@@ -533,6 +533,18 @@ def provenance(state: CampaignState, validation=None) -> dict:
     }
 
 
+def validation_of(state: CampaignState):
+    """:func:`experiments.validation.validate_campaign` of ``state``, computed once per
+    engagement count (the campaign only adds engagements; the result files and the sweep's
+    row both need it)."""
+    from experiments.validation import validate_campaign
+
+    key = (len(state.rows), state.done)
+    if state._validated is None or state._validated[0] != key:
+        state._validated = (key, validate_campaign(state))
+    return state._validated[1]
+
+
 RESULT_FILES = ("iterations.csv", "summary.json", "traces.npz", "models.json", "results.mat",
                 "config.toml")
 """The files :func:`write_results` always writes (the figures besides, unless told not)."""
@@ -548,10 +560,10 @@ def write_results(state: CampaignState, out: Path, *, plots: bool = True) -> Non
     among them).
     """
     from experiments.export import save_config_toml, save_models_json, save_results_mat
-    from experiments.validation import validate_campaign, validation_columns
+    from experiments.validation import validation_columns
 
     out.mkdir(parents=True, exist_ok=True)
-    v = validate_campaign(state)
+    v = validation_of(state)
     rows = [{**r, **validation_columns(v, int(r["iteration"]))} for r in state.rows]
     save_csv(out / "iterations.csv", rows, COLUMNS)
     save_json(out / "summary.json", {**summary(state, v), **provenance(state, v)})

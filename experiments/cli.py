@@ -268,6 +268,11 @@ def build_parser() -> argparse.ArgumentParser:
                         "(default on)")
     p.add_argument("--yardstick-budget", type=_int("--yardstick-budget", 1),
                    default=None, help="engagements per yardstick search (default 800)")
+    p.add_argument("--cache", type=_path("--cache"), default=None, metavar="DIR",
+                   help="keep what depends on the plants and the code only (valve tables, "
+                        "tuned feed-forwards, baselines) in DIR and reuse it in later sweeps "
+                        "(default: $CLUTCH_ILC_CACHE, else none; Dask workers elsewhere read "
+                        "their own $CLUTCH_ILC_CACHE)")
     p.add_argument("--no-plots", action="store_true", help="do not write figures")
     p.add_argument("--quiet", action="store_true", help="no progress bar or summary")
 

@@ -24,6 +24,7 @@ from typing import Any
 
 import numpy as np
 
+from experiments.cache import load_entry, save_entry
 from plant import BENCH_PRESETS, BenchConfig, bench_preset
 from plant.config import INERTIA_RANGE_KGM2, TEMPERATURE_RANGE_C
 from plant.variation import random_overrides
@@ -252,7 +253,21 @@ def tuned_cache(out: Path, budget: int, jerk_limit: float, base: str = "default"
     if d and d.get("budget") == budget and d.get("jerk_limit") == jerk_limit \
             and d.get("bench_preset", "default") == base and "current" in d and "pressure" in d:
         return {"current": d["current"], "pressure": d["pressure"]}
+    shared = load_entry("tuned", _tuned_spec(budget, jerk_limit, base))
+    if isinstance(shared, dict) and all(isinstance(shared.get(k), dict)
+                                        for k in ("current", "pressure")):
+        from experiments.results import save_json
+
+        tuned = {"current": shared["current"], "pressure": shared["pressure"]}
+        save_json(out / TUNED_JSON, {"budget": budget, "jerk_limit": jerk_limit,
+                                     "bench_preset": base, **tuned})
+        return tuned
     return None
+
+
+def _tuned_spec(budget: int, jerk_limit: float, base: str) -> dict[str, Any]:
+    return {"budget": budget, "jerk_limit": jerk_limit,
+            "bench": {k: repr(v) for k, v in sorted(bench_preset(base).to_dict().items())}}
 
 
 def save_tuned(out: Path, budget: int, jerk_limit: float, tuned: dict[str, dict],
@@ -262,6 +277,7 @@ def save_tuned(out: Path, budget: int, jerk_limit: float, tuned: dict[str, dict]
 
     save_json(out / TUNED_JSON, {"budget": budget, "jerk_limit": jerk_limit,
                                  "bench_preset": base, **tuned})
+    save_entry("tuned", _tuned_spec(budget, jerk_limit, base), tuned)
 
 
 # --------------------------------------------------------------------------------------
@@ -388,6 +404,11 @@ def run_condition_baselines(condition: Condition, out_root: str | Path,
     cached = read_json(out / BASELINES_JSON)
     if cached is not None and cached.get("spec") == spec:
         return cached["rows"]
+    shared = _shared_rows(spec)
+    if shared is not None:  # another sweep's, in the cache folder
+        out.mkdir(parents=True, exist_ok=True)
+        save_json(out / BASELINES_JSON, {"spec": spec, "rows": shared})
+        return shared
     profiles = {k: FillRampProfile.from_dict(v) for k, v in tuned.items()}
     rows = run_baselines(condition.bench_config(), profiles, seed=condition.seed,
                          budget=budget, ilc_iterations=ilc_iterations, jerk_limit=jerk_limit)
@@ -402,4 +423,17 @@ def run_condition_baselines(condition: Condition, out_root: str | Path,
         clean.append(r)
     out.mkdir(parents=True, exist_ok=True)
     save_json(out / BASELINES_JSON, {"spec": spec, "rows": clean})
+    save_entry("baselines", spec, clean)
     return _canon(clean)
+
+
+def _shared_rows(spec: dict) -> list[dict] | None:
+    """The baselines rows of ``spec`` from the cache folder (:mod:`experiments.cache`), or
+    None; rows that are not one dict per method are ignored."""
+    from experiments.baselines import METHODS
+
+    rows = load_entry("baselines", spec)
+    if not (isinstance(rows, list) and all(isinstance(r, dict) for r in rows)
+            and sorted(str(r.get("method")) for r in rows) == sorted(METHODS)):
+        return None
+    return rows

@@ -49,6 +49,7 @@ import concurrent.futures as cf
 import contextlib
 import logging
 import math
+import os
 import sys
 import time
 import traceback
@@ -489,6 +490,11 @@ def cli_sweep(args) -> int:
     from experiments.paths import check_output_dir
 
     check_output_dir(args.out, "--out")  # before the scheduler is reached or a file written
+    if getattr(args, "cache", None) is not None:
+        from experiments.cache import CACHE_ENV
+
+        # the local worker processes inherit it (experiments.cache)
+        os.environ[CACHE_ENV] = str(check_output_dir(args.cache, "--cache").absolute())
     if args.scheduler is not None and logging.getLogger().getEffectiveLevel() > logging.INFO:
         try:
             import distributed  # noqa: F401 - its import sets its loggers to INFO

@@ -21,8 +21,8 @@ error over the target, where the target is above 0.5 bar).
 
 :func:`make_pressure_loop` builds the loops the campaign and ``clutch-ilc engage`` use; the
 characterisation it needs (:func:`valve_characterisation`: the quick one by default) is run
-once per valve and cached, in the process and, where ``CLUTCH_ILC_VALVE_CACHE`` names a
-folder, on disk.
+once per valve and cached, in the process and, where ``CLUTCH_ILC_CACHE`` names a
+folder (:mod:`experiments.cache`), on disk.
 """
 
 from __future__ import annotations
@@ -33,13 +33,13 @@ import hashlib
 import json
 import logging
 import math
-import os
 from functools import lru_cache
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from experiments import cache as _cache
 from experiments.config import bench_from_args
 from experiments.results import _atomic_write
 from identification.hysteresis import (
@@ -103,10 +103,11 @@ hydraulics, the oil and those two sensors make (the noise draws do not depend on
 fields either); :func:`valve_config` sets them to their defaults, so plants that differ
 only there share one characterisation. Any other field, including one added later, counts."""
 
-CACHE_ENV = "CLUTCH_ILC_VALVE_CACHE"
-"""Environment variable naming a folder for characterisation tables on disk (unset or
-empty: none). Files ``valve-<key>.npz``, read with ``allow_pickle=False``: a file from
-elsewhere can hold only numbers and is checked before use."""
+CACHE_ENV = _cache.CACHE_ENV
+"""Environment variable naming the cache folder (:mod:`experiments.cache`; the older
+``CLUTCH_ILC_VALVE_CACHE`` is read where it is unset): characterisation tables on disk in
+files ``valve-<key>.npz``, read with ``allow_pickle=False``: a file from elsewhere can hold
+only numbers and is checked before use."""
 
 _CODE = ("plant/kernel.py", "plant/physics.py", "plant/bench.py", "plant/config.py",
          "identification/hysteresis.py")
@@ -179,8 +180,8 @@ def save_cached(folder: Path, key: str, char: ValveCharacterisation) -> Path:
 
 
 def _cache_folder() -> Path | None:
-    folder = os.environ.get(CACHE_ENV, "").strip()
-    return Path(folder) if folder and _code_hash() is not None else None
+    folder = _cache.cache_folder()
+    return folder if folder is not None and _code_hash() is not None else None
 
 
 @lru_cache(maxsize=16)
