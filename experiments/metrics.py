@@ -260,7 +260,23 @@ def reconstruct_speed(t_s: np.ndarray, speed_rad_s: np.ndarray) -> np.ndarray:
     pitch = float(np.median(vk[1:][use] * gaps[use])) if use.sum() >= 3 else math.nan
     xs, ys = [float(t[0])], [float(w[0])]
     last_pos = -1  # index in ch of the last positive reading
-    for j in range(ch.size):
+    # a reading after a positive one goes to the middle of its interval; runs of them (every
+    # sample of an encoder) are placed at once, the same arithmetic as one by one
+    prev_t = np.concatenate([[t[0]], tk[:-1]])
+    plain = (vk > 0) & (before > 0)
+    special = np.flatnonzero(~plain).tolist() + [ch.size]
+    j, nxt = 0, 0
+    while j < ch.size:
+        if plain[j]:
+            while special[nxt] < j:
+                nxt += 1
+            r = special[nxt]  # the run is j..r-1
+            mids = np.maximum.accumulate(np.concatenate([[xs[-1]], 0.5 * (tk[j:r] + prev_t[j:r])]))
+            xs += mids[1:].tolist()
+            ys += vk[j:r].tolist()
+            last_pos = r - 1
+            j = r
+            continue
         v = float(vk[j])
         tj = float(tk[j])
         if v > 0 and before[j] <= 0:  # the first reading after zeros
@@ -277,14 +293,10 @@ def reconstruct_speed(t_s: np.ndarray, speed_rad_s: np.ndarray) -> np.ndarray:
                 xs += [start, max(tj - 0.5 * period, start)]
                 ys += [0.0, v]
             last_pos = j
-        elif v > 0:
-            prev = float(tk[j - 1]) if j else float(t[0])
-            xs.append(max(0.5 * (tj + prev), xs[-1]))
-            ys.append(v)
-            last_pos = j
         else:  # a zero (timed out: below the sensor's minimum speed) or a negative reading
             xs.append(max(tj, xs[-1]))
             ys.append(v)
+        j += 1
     # from the last reading's place to the end: its trend over the last 50 ms (a held value
     # would end the record with a drop in acceleration that no torque caused)
     xa, ya = np.asarray(xs), np.asarray(ys)

@@ -8,6 +8,7 @@ import math
 import numpy as np
 import pytest
 
+from experiments import metrics
 from experiments.campaign import COLUMNS, _truth_columns
 from experiments.metrics import (
     MEASURED_COLUMNS,
@@ -144,3 +145,72 @@ def test_reconstruction_keeps_an_encoder_signal():
         t.size)
     rec = reconstruct_speed(t, w)
     assert np.max(np.abs(rec[5:-5] - np.interp(t[5:-5] + 0.0005, t, w))) < 0.01
+
+
+# the reconstruction once written one reading at a time: the runs of plain readings placed at
+# once must give the same numbers, bit for bit
+def _reference_reconstruct(t_s: np.ndarray, speed_rad_s: np.ndarray) -> np.ndarray:
+    """The loop of version 0.3, one reading at a time: the reference."""
+    t = np.asarray(t_s, dtype=float)
+    w = metrics._fill_gaps(speed_rad_s)
+    if w.size < 3 or not np.isfinite(w).all():
+        return w
+    dt = float(t[1] - t[0])
+    ch = np.flatnonzero(np.diff(w) != 0.0) + 1
+    if ch.size == 0:
+        return w
+    tk, vk = t[ch], w[ch]
+    before = np.concatenate([[w[0]], vk[:-1]])  # the reading each new one replaces
+    gaps = np.diff(tk)
+    use = (gaps >= 4 * dt - 1e-12) & (vk[1:] > 0) & (before[1:] > 0)
+    pitch = float(np.median(vk[1:][use] * gaps[use])) if use.sum() >= 3 else math.nan
+    xs, ys = [float(t[0])], [float(w[0])]
+    last_pos = -1  # index in ch of the last positive reading
+    for j in range(ch.size):
+        v = float(vk[j])
+        tj = float(tk[j])
+        if v > 0 and before[j] <= 0:  # the first reading after zeros
+            period = pitch / v if math.isfinite(pitch) else dt
+            if last_pos >= 0 and tj - period <= float(tk[last_pos + 1]) + dt:
+                # the zeros were a timeout, not a stop: this period spans them; drop them
+                while len(xs) > 1 and ys[-1] <= 0:
+                    xs.pop()
+                    ys.pop()
+                xs.append(max(tj - 0.5 * period, xs[-1]))
+                ys.append(v)
+            else:  # from rest (or after a stop): a linear start from 0
+                start = max(tj - 2.4 * period, xs[-1])
+                xs += [start, max(tj - 0.5 * period, start)]
+                ys += [0.0, v]
+            last_pos = j
+        elif v > 0:
+            prev = float(tk[j - 1]) if j else float(t[0])
+            xs.append(max(0.5 * (tj + prev), xs[-1]))
+            ys.append(v)
+            last_pos = j
+        else:  # a zero (timed out: below the sensor's minimum speed) or a negative reading
+            xs.append(max(tj, xs[-1]))
+            ys.append(v)
+    # from the last reading's place to the end: its trend over the last 50 ms (a held value
+    # would end the record with a drop in acceleration that no torque caused)
+    xa, ya = np.asarray(xs), np.asarray(ys)
+    tail = xa >= xa[-1] - 0.05
+    slope = 0.0
+    if tail.sum() >= 3 and np.ptp(xa[tail]) > 0 and (ya[tail] > 0).all():
+        slope = float(np.polyfit(xa[tail], ya[tail], 1)[0])
+    xs.append(max(float(t[-1]), xs[-1]))
+    ys.append(ys[-1] + slope * (xs[-1] - xs[-2]))
+    return np.interp(t, np.asarray(xs), np.asarray(ys))
+
+
+def test_reconstruction_is_the_reading_by_reading_one_bit_for_bit():
+    rng = np.random.default_rng(7)
+    t = np.arange(800) * 1e-3
+    cases = [np.linspace(0.0, 150.0, 800) + rng.normal(0, 0.05, 800)]  # an encoder
+    for _ in range(200):  # held readings, zeros (timeouts, stops), negatives, gaps
+        w = np.repeat(rng.choice([0.0, 0.0, 5.0, 10.0, 20.0, -3.0], size=80) * rng.random(80), 10)
+        w[rng.integers(0, 800, 4)] = np.nan
+        cases.append(w)
+    for w in cases:
+        assert np.array_equal(metrics.reconstruct_speed(t, w), _reference_reconstruct(t, w),
+                              equal_nan=True)
