@@ -13,8 +13,8 @@ Entries are keyed by SHA-256 of what they depend on, the source code of the pack
 included (:func:`code_hash`): a changed line anywhere in ``plant``, ``identification``,
 ``ilc`` or ``experiments`` is another key, so a stale entry is never read. Files hold data
 only (JSON here; the valve tables in NPZ read with ``allow_pickle=False``), are checked
-against their key before use, and a damaged or foreign file is ignored (and logged), never
-executed.
+against their key (a JSON entry also against the checksum of its value) before use, and a
+damaged or foreign file is ignored (and logged), never executed.
 """
 
 from __future__ import annotations
@@ -76,6 +76,12 @@ def entry_key(kind: str, spec: Any) -> str:
     return hashlib.sha256(json.dumps(doc, sort_keys=True, allow_nan=True).encode()).hexdigest()
 
 
+def _digest(value: Any) -> str:
+    """SHA-256 of a JSON value as the file holds it (NaN already ``null``)."""
+    text = json.dumps(value, sort_keys=True, allow_nan=False, separators=(",", ":"))
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
 def _path(folder: Path, kind: str, key: str) -> Path:
     return folder / f"{kind}-{key[:40]}.json"
 
@@ -95,6 +101,8 @@ def load_entry(kind: str, spec: Any, folder: Path | None = None) -> Any | None:
         if not isinstance(doc, dict) or doc.get("key") != key or doc.get("kind") != kind \
                 or "value" not in doc:
             raise ValueError("the file is not this entry")
+        if doc.get("sha256") != _digest(doc["value"]):
+            raise ValueError("its value does not match its checksum")
         return doc["value"]
     except (OSError, ValueError) as exc:
         log.warning("ignoring the cache file %s: %s", path, exc)
@@ -104,7 +112,7 @@ def load_entry(kind: str, spec: Any, folder: Path | None = None) -> Any | None:
 def save_entry(kind: str, spec: Any, value: Any, folder: Path | None = None) -> Path | None:
     """Keep ``value`` (JSON-safe) for ``(kind, spec)``; the file, or None without a cache
     folder or where it cannot be written (logged: a cache never fails a run)."""
-    from experiments.results import save_json
+    from experiments.results import _clean, _json_default, save_json
 
     folder = cache_folder() if folder is None else folder
     if folder is None:
@@ -113,7 +121,8 @@ def save_entry(kind: str, spec: Any, value: Any, folder: Path | None = None) -> 
     path = _path(folder, kind, key)
     try:
         folder.mkdir(parents=True, exist_ok=True)
-        save_json(path, {"kind": kind, "key": key, "value": value})
+        clean = json.loads(json.dumps(_clean(value), default=_json_default, allow_nan=False))
+        save_json(path, {"kind": kind, "key": key, "sha256": _digest(clean), "value": clean})
     except (OSError, ValueError, TypeError) as exc:
         log.warning("could not write the cache file %s: %s", path, exc)
         return None

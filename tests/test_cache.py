@@ -35,6 +35,10 @@ def test_foreign_or_damaged_files_are_ignored(tmp_path, caplog):
     doc = json.loads(path.read_text())
     path.write_text(json.dumps({**doc, "key": "f" * 64}))  # a file of another key
     assert cache.load_entry("x", spec, tmp_path) is None
+    path.write_text(json.dumps({**doc, "value": [1, 3]}))  # a value changed after writing
+    assert cache.load_entry("x", spec, tmp_path) is None
+    path.write_text(json.dumps(doc))
+    assert cache.load_entry("x", spec, tmp_path) == [1, 2]
     path.write_text("{ not json")
     assert cache.load_entry("x", spec, tmp_path) is None
     assert "ignoring the cache file" in caplog.text
