@@ -367,7 +367,8 @@ def run_sweep(conditions: Sequence[Condition], *, iterations: int, out: str | Pa
                                                             if c.group == "grid"],
                     "random_plants": sum(c.group == "random" for c in conditions),
                     "baselines": bool(baselines), "yardstick_budget": budget,
-                    "ilc_iterations": n_ilc, "started": time.strftime("%Y-%m-%d %H:%M:%S")}
+                    "ilc_iterations": n_ilc, "cache": _cache_name(),
+                    "started": time.strftime("%Y-%m-%d %H:%M:%S")}
         save_json(out / SWEEP_JSON, settings)
     except BaseException:
         ex.close()
@@ -480,6 +481,14 @@ def run_sweep(conditions: Sequence[Condition], *, iterations: int, out: str | Pa
 # --------------------------------------------------------------------------------------
 # command line
 # --------------------------------------------------------------------------------------
+def _cache_name() -> str | None:
+    """The cache folder this process reads (:mod:`experiments.cache`), for ``sweep.json``."""
+    from experiments.cache import cache_folder
+
+    folder = cache_folder()
+    return None if folder is None else str(folder)
+
+
 def cli_sweep(args) -> int:
     """``clutch-ilc sweep``: expand the grid, run the sweep, print a short summary.
 

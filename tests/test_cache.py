@@ -121,3 +121,17 @@ def test_the_sweep_option_sets_the_folder_for_its_workers(tmp_path, monkeypatch)
     with pytest.raises(KeyboardInterrupt):
         sweep.cli_sweep(args)
     assert seen["env"] == str((tmp_path / "c").absolute())
+
+
+def test_sweep_json_names_the_cache_it_read(tmp_path, monkeypatch):
+    from experiments import valve
+    from experiments.grid import expand_grid
+    from experiments.sweep import SWEEP_JSON, run_sweep
+
+    monkeypatch.setenv(cache.CACHE_ENV, str(tmp_path / "c"))
+    valve._characterisation.cache_clear()  # this process's copy would hide the file cache
+    run_sweep(expand_grid([40.0], [8.4]), iterations=1, out=tmp_path / "s", workers=0,
+              plots=False, baselines=False, progress=False)
+    meta = json.loads((tmp_path / "s" / SWEEP_JSON).read_text())
+    assert meta["cache"] == str(tmp_path / "c")
+    assert list((tmp_path / "c").glob("valve-*.npz"))  # the campaign's valve tables went there
