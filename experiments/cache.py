@@ -54,14 +54,14 @@ def cache_folder() -> Path | None:
     return None
 
 
-@lru_cache(maxsize=1)
-def code_hash() -> str | None:
-    """SHA-256 of every ``.py`` file of the package's four parts (paths and bytes, sorted);
-    None where a source cannot be read (then nothing is cached)."""
+@lru_cache(maxsize=4)
+def code_hash(packages: tuple[str, ...] = _PACKAGES) -> str | None:
+    """SHA-256 of every ``.py`` file of ``packages`` (default the package's four parts;
+    paths and bytes, sorted); None where a source cannot be read (then nothing is cached)."""
     root = Path(__file__).resolve().parents[1]
     h = hashlib.sha256()
     try:
-        for pkg in _PACKAGES:
+        for pkg in packages:
             for path in sorted((root / pkg).rglob("*.py")):
                 h.update(path.relative_to(root).as_posix().encode())
                 h.update(path.read_bytes())

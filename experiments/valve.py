@@ -109,9 +109,9 @@ CACHE_ENV = _cache.CACHE_ENV
 files ``valve-<key>.npz``, read with ``allow_pickle=False``: a file from elsewhere can hold
 only numbers and is checked before use."""
 
-_CODE = ("plant/kernel.py", "plant/physics.py", "plant/bench.py", "plant/config.py",
-         "identification/hysteresis.py")
-"""The sources the tables are computed by: part of the cache key."""
+_CODE = ("plant", "identification")
+"""The packages whose sources compute the tables (the bench, the characterisations, quick
+and full): every ``.py`` file in them is part of the cache key."""
 
 
 def valve_config(bench_config: BenchConfig | None = None) -> BenchConfig:
@@ -126,15 +126,7 @@ def valve_config(bench_config: BenchConfig | None = None) -> BenchConfig:
 @lru_cache(maxsize=1)
 def _code_hash() -> str | None:
     """SHA-256 of the :data:`_CODE` sources; None where they cannot be read (no cache)."""
-    root = Path(__file__).resolve().parents[1]
-    h = hashlib.sha256()
-    try:
-        for rel in _CODE:
-            h.update(rel.encode())
-            h.update((root / rel).read_bytes())
-    except OSError:
-        return None
-    return h.hexdigest()
+    return _cache.code_hash(_CODE)
 
 
 def cache_key(bench_config: BenchConfig, seed: int, method: str) -> str:
