@@ -104,7 +104,7 @@ def load_entry(kind: str, spec: Any, folder: Path | None = None) -> Any | None:
         if doc.get("sha256") != _digest(doc["value"]):
             raise ValueError("its value does not match its checksum")
         return doc["value"]
-    except (OSError, ValueError) as exc:
+    except (OSError, ValueError, RecursionError) as exc:  # RecursionError: nested too deep
         log.warning("ignoring the cache file %s: %s", path, exc)
         return None
 

@@ -275,6 +275,9 @@ def load(out: Path) -> CampaignState:
         doc = json.loads(path.read_text())
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
         raise ValueError(f"cannot read {path}: {exc}") from None
+    except RecursionError:
+        raise ValueError(f"{path} nests its arrays or objects too deeply to be a "
+                         "checkpoint") from None
     if not isinstance(doc, dict) or not isinstance(doc.get("checkpoint"), dict):
         raise ValueError(f"{path} is not a clutch-ilc campaign checkpoint")
     body = doc["checkpoint"]

@@ -210,11 +210,12 @@ def _canon(obj: Any) -> Any:
 
 
 def read_json(path: Path) -> dict | None:
-    """The JSON object in ``path``, or None where it is missing or unreadable."""
+    """The JSON object in ``path``, or None where it is missing, unreadable or not an object."""
     try:
-        return json.loads(path.read_text())
-    except (OSError, ValueError):
+        doc = json.loads(path.read_text())
+    except (OSError, ValueError, RecursionError):  # RecursionError: nested too deep
         return None
+    return doc if isinstance(doc, dict) else None
 
 
 def _summary_row(condition: Condition, summary: dict, status: str, wall_s: float | None

@@ -249,7 +249,7 @@ def write_report(sweep_dir: str | Path) -> Path:
     if (d / "sweep.json").exists():
         try:
             settings = json.loads((d / "sweep.json").read_text())
-        except ValueError:
+        except (ValueError, RecursionError):  # RecursionError: nested too deep
             settings = {}
     brows_all = read_csv(d / "baselines.csv")
     by_cond: dict[str, dict[str, dict]] = {}

@@ -86,6 +86,9 @@ def read_toml(path: str | Path) -> dict[str, Any]:
     except tomllib.TOMLDecodeError as exc:
         raise ValueError(f"config file {path} is not valid TOML: "
                          f"{' '.join(str(exc).split())}") from None
+    except RecursionError:
+        raise ValueError(f"config file {path} nests its arrays or tables too deeply to be "
+                         "a configuration") from None
 
 
 @dataclass(frozen=True)

@@ -41,6 +41,8 @@ def test_foreign_or_damaged_files_are_ignored(tmp_path, caplog):
     assert cache.load_entry("x", spec, tmp_path) == [1, 2]
     path.write_text("{ not json")
     assert cache.load_entry("x", spec, tmp_path) is None
+    path.write_text("[" * 100_000 + "]" * 100_000)  # nested deeper than the parser goes
+    assert cache.load_entry("x", spec, tmp_path) is None
     assert "ignoring the cache file" in caplog.text
 
 
@@ -135,3 +137,11 @@ def test_sweep_json_names_the_cache_it_read(tmp_path, monkeypatch):
     meta = json.loads((tmp_path / "s" / SWEEP_JSON).read_text())
     assert meta["cache"] == str(tmp_path / "c")
     assert list((tmp_path / "c").glob("valve-*.npz"))  # the campaign's valve tables went there
+
+
+def test_a_sweep_folder_file_nested_too_deep_is_unreadable_not_a_crash(tmp_path):
+    path = tmp_path / "condition.json"
+    path.write_text("[" * 20_000 + "]" * 20_000)
+    assert grid.read_json(path) is None
+    path.write_text("[1, 2]")  # JSON, but not an object
+    assert grid.read_json(path) is None

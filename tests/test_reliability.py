@@ -62,6 +62,7 @@ TOML = {
     "controller_number": "controller = 5\n",
     "unknown_table": "[other]\nx = 1\n",
     "syntax": "[controller\nx = 1\n",
+    "deep": "[campaign]\niterations = " + "[" * 3000 + "]" * 3000 + "\n",
     "bench_cold": "[bench]\ntemperature_c = -50\n",
     "bench_text": '[bench]\ntemperature_c = "hot"\n',
     "bench_heavy": "[bench]\ninertia_kgm2 = 1e6\n",
@@ -138,6 +139,7 @@ BAD: list = [
                    id=f"config-{name}")
       for name, needles in (
           ("syntax", ["syntax.toml", "not valid TOML"]),
+          ("deep", ["deep.toml", "too deeply"]),
           ("unknown_table", ["other"]),
           ("unknown_key", ["'colour'", "[controller]"]),
           ("moved_key", ["'forgetting'", "moved to [controller.estimation]"]),
@@ -198,6 +200,8 @@ BAD: list = [
                  ["--bench x:y", "simulated bench"], id="resume-bench-of-a-simulated-one"),
     pytest.param(["campaign", "--resume", "{d}/pickled"], ["checkpoint.pkl", "not read"],
                  id="resume-pickle-checkpoint"),
+    pytest.param(["campaign", "--resume", "{d}/deep"], ["checkpoint.json", "too deeply"],
+                 id="resume-nested-too-deep"),
     pytest.param(["campaign", "--resume", "{d}/tampered"], ["checkpoint.json",
                                                             "fails its checksum"],
                  id="resume-tampered-json"),
@@ -452,6 +456,8 @@ def make_table(d: Path, done: Path) -> Path:
     np.save(d / "object.npy", np.array([{"a": 1}, None], dtype=object), allow_pickle=True)
     np.save(d / "two_d.npy", np.full((10, 2), 0.5))
     # checkpoints: the pickle of version 0.1 (with a payload), damaged and foreign ones
+    (d / "deep").mkdir()
+    (d / "deep" / "checkpoint.json").write_text("[" * 20_000 + "]" * 20_000)
     (d / "pickled").mkdir()
     (d / "pickled" / "checkpoint.pkl").write_bytes(_payload_pickle(d / "PWNED_pickle"))
     for name in ("tampered", "tampered_npz", "no_npz", "schema9", "bad_index", "foreign",
