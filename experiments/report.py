@@ -71,8 +71,11 @@ def read_csv(path: str | Path) -> list[dict[str, str]]:
     path = Path(path)
     if not path.exists():
         return []
-    with open(path, newline="") as fh:
-        return list(csv.DictReader(fh))
+    try:
+        with open(path, newline="", encoding="utf-8") as fh:
+            return list(csv.DictReader(fh))
+    except (UnicodeDecodeError, csv.Error) as exc:  # a binary or broken file
+        raise ValueError(f"{path} is not a CSV text file: {exc}") from None
 
 
 def _fmt(v: float, digits: int = 3) -> str:
@@ -231,6 +234,14 @@ def _quantiles(values: list[float]) -> tuple[float, float]:
     return med, v[-1]
 
 
+def _need_columns(path: Path, rows: list[dict[str, str]], names: tuple[str, ...]) -> None:
+    """ValueError naming the file where its rows lack one of the columns ``names``."""
+    missing = [n for n in names if rows and any(r.get(n) is None for r in rows)]
+    if missing:
+        raise ValueError(f"{path} is not a table of a clutch-ilc sweep: no column "
+                         f"{', '.join(repr(n) for n in missing)} in every row")
+
+
 def write_report(sweep_dir: str | Path) -> Path:
     """Write ``sweep_dir/report.md`` from the sweep's files; return its path.
 
@@ -245,13 +256,19 @@ def write_report(sweep_dir: str | Path) -> Path:
     rows = read_csv(d / "sweep.csv")
     if not rows:
         raise ValueError(f"no sweep results in {d} (sweep.csv not found or empty)")
+    _need_columns(d / "sweep.csv", rows, ("name", "group"))
     settings: dict[str, Any] = {}
     if (d / "sweep.json").exists():
         try:
             settings = json.loads((d / "sweep.json").read_text())
         except (ValueError, RecursionError):  # RecursionError: nested too deep
             settings = {}
+        if not isinstance(settings, dict):
+            settings = {}
+        if not isinstance(settings.get("wall_s", 0.0), int | float):
+            settings.pop("wall_s")
     brows_all = read_csv(d / "baselines.csv")
+    _need_columns(d / "baselines.csv", brows_all, ("condition", "method"))
     by_cond: dict[str, dict[str, dict]] = {}
     raw_b: dict[str, dict[str, dict]] = {}
     for r in brows_all:

@@ -370,6 +370,13 @@ BAD: list = [
                  id="report-sweep-without-results"),
     pytest.param(["report", "--sweep", "/proc"], ["/proc", "cannot write"],
                  id="report-sweep-unwritable"),
+    pytest.param(["report", "--sweep", "{d}/rep_binary"], ["sweep.csv", "not a CSV text file"],
+                 id="report-sweep-csv-binary"),
+    pytest.param(["report", "--sweep", "{d}/rep_columns"], ["sweep.csv", "no column 'group'"],
+                 id="report-sweep-csv-columns"),
+    pytest.param(["report", "--sweep", "{d}/rep_bcolumns"],
+                 ["baselines.csv", "no column 'condition', 'method'"],
+                 id="report-baselines-csv-columns"),
     # ---- bench ----
     pytest.param(["bench"], ["--out"], id="bench-no-out"),
     pytest.param(["bench", "--out", ""], ["--out", "''"], id="bench-out-empty"),
@@ -456,6 +463,13 @@ def make_table(d: Path, done: Path) -> Path:
     np.save(d / "object.npy", np.array([{"a": 1}, None], dtype=object), allow_pickle=True)
     np.save(d / "two_d.npy", np.full((10, 2), 0.5))
     # checkpoints: the pickle of version 0.1 (with a payload), damaged and foreign ones
+    for name, sweep, base in (("rep_binary", b"\xff\xfe\x00 not text\n", None),
+                              ("rep_columns", b"name\nx\n", None),
+                              ("rep_bcolumns", b"name,group\nx,grid\n", b"a,b\n1,2\n")):
+        (d / name).mkdir()
+        (d / name / "sweep.csv").write_bytes(sweep)
+        if base is not None:
+            (d / name / "baselines.csv").write_bytes(base)
     (d / "deep").mkdir()
     (d / "deep" / "checkpoint.json").write_text("[" * 20_000 + "]" * 20_000)
     (d / "pickled").mkdir()
