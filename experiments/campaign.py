@@ -333,11 +333,14 @@ def resume(out: Path) -> tuple[Bench, CampaignState]:
     cfg = m.get("bench_config")
     if not isinstance(cfg, BenchConfig):
         raise ValueError(f"{out}: the checkpoint is not of a simulated-bench campaign")
-    bench = simulated_bench(cfg, seed=int(m.get("seed", 0)),
-                            inner_loop=m.get("inner_loop", DEFAULT_INNER_LOOP),
-                            command_kind=state.controller.config.command_kind)
-    if state.bench_state is not None:
-        bench.set_state(state.bench_state)
+    try:
+        bench = simulated_bench(cfg, seed=int(m.get("seed", 0)),
+                                inner_loop=m.get("inner_loop", DEFAULT_INNER_LOOP),
+                                command_kind=state.controller.config.command_kind)
+        if state.bench_state is not None:
+            bench.set_state(state.bench_state)
+    except _CRAFTED as exc:
+        raise ValueError(f"{out}: unusable checkpoint ({type(exc).__name__}: {exc})") from None
     return bench, state
 
 
@@ -349,11 +352,31 @@ def save_checkpoint(state: CampaignState, out: Path) -> None:
     checkpoint.save(state, out)
 
 
-def load_checkpoint(out: Path) -> CampaignState:
-    """Read the campaign state of ``out``; ``ValueError`` if there is none or it is unusable."""
-    from experiments import checkpoint
+_CRAFTED = (KeyError, TypeError, ValueError, AttributeError, IndexError, OverflowError,
+            ZeroDivisionError)
+"""What a checkpoint with a valid checksum but values of the wrong kind (a file someone
+crafted, or wrote with other code) makes the code that reads it raise."""
 
-    return checkpoint.load(out)
+
+def load_checkpoint(out: Path) -> CampaignState:
+    """Read the campaign state of ``out``; ``ValueError`` if there is none or it is unusable.
+
+    Beyond the checkpoint's own checks (:func:`experiments.checkpoint.load`: checksums,
+    schema, types of the top level), the state is read once by what the result files are
+    made of (the validation, the summary, the models document), so that a crafted
+    checkpoint is refused here, with its folder named, and not half-way through a resumed
+    campaign."""
+    from experiments import checkpoint
+    from experiments.export import models_document
+
+    state = checkpoint.load(out)
+    try:
+        v = validation_of(state)
+        summary(state, v)
+        models_document(state, v)
+    except _CRAFTED as exc:
+        raise ValueError(f"{out}: unusable checkpoint ({type(exc).__name__}: {exc})") from None
+    return state
 
 
 ITERATION_NUMBERING = ("iteration 0 is the feed-forward engagement, iterations 1..N the "

@@ -302,7 +302,7 @@ def load(out: Path) -> CampaignState:
             feedforward_done=bool(body["feedforward_done"]),
             jerk_limit=float(body["jerk_limit"]) if body["jerk_limit"] is not None
             else math.nan, models=[dict(r) for r in body.get("models", [])], _blocks=blocks)
-    except (KeyError, TypeError, ValueError) as exc:
+    except (KeyError, TypeError, ValueError, AttributeError, IndexError, OverflowError) as exc:
         raise ValueError(f"{path}: unusable checkpoint ({exc})") from None
     return state
 

@@ -439,6 +439,16 @@ def _validate(cfg: BenchConfig) -> None:
     if not lo <= cfg.tooth_wheel_teeth <= hi:
         raise ValueError(f"tooth_wheel_teeth must be within {lo}..{hi}, "
                          f"got {cfg.tooth_wheel_teeth!r}")
+    # sensor imperfections small against what the sensors measure (else the readings are
+    # noise, and a std of 1e300 overflows the simulation)
+    for name, hi, why in (
+            ("pressure_noise_bar", 1.0, "bar: 4 % of the sensor's 25 bar"),
+            ("pressure_resolution_bar", 1.0, "bar"),
+            ("current_noise_a", 0.1 * cfg.valve_current_max_a, "A: 10 % of valve_current_max_a"),
+            ("temperature_noise_c", 10.0, "C"),
+            ("encoder_line_error_counts", 0.5, "counts (lines would reorder)")):
+        if getattr(cfg, name) > hi:
+            raise ValueError(f"{name} must be <= {hi:g} {why}, got {getattr(cfg, name)!r}")
     if cfg.tooth_wheel_edge_error_pitches > 0.1:
         raise ValueError("tooth_wheel_edge_error_pitches must be <= 0.1 (edges would reorder), "
                          f"got {cfg.tooth_wheel_edge_error_pitches!r}")

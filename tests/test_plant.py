@@ -310,3 +310,13 @@ def test_random_plants_keep_their_continuous_draws():
         for name in VARIATION_SPREADS:
             assert getattr(new, name) == getattr(old, name)
     assert random_config(5).friction_mu_scale == pytest.approx(_SEED5_MU_SCALE, rel=1e-15)
+
+
+@pytest.mark.parametrize("name, value", [("pressure_noise_bar", 1e308), ("pressure_noise_bar", 2.0),
+                                         ("pressure_resolution_bar", 5.0),
+                                         ("current_noise_a", 0.5), ("temperature_noise_c", 50.0),
+                                         ("encoder_line_error_counts", 3.0)])
+def test_sensor_imperfections_beyond_what_a_sensor_measures_are_refused(name, value):
+    with pytest.raises(ValueError, match=name):
+        BenchConfig().replace(**{name: value})
+    BenchConfig().replace(**{name: 1e-6})  # a near-perfect sensor is fine
