@@ -211,3 +211,35 @@ def test_a_trace_file_outside_the_checkpoint_is_refused(file, one_iteration, tmp
         {"sha256": hashlib.sha256(canon).hexdigest(), "checkpoint": body}))
     with pytest.raises(ValueError, match="bad traces entry"):
         load_checkpoint(out)
+
+
+def _set(body: dict, path: tuple, value) -> None:
+    for k in path[:-1]:
+        body = body[k]
+    body[path[-1]] = value
+
+
+@pytest.mark.parametrize("path, value", [
+    (("controller", "inactive"), None), (("controller", "bank", "mismatch"), None),
+    (("meta", "bench_config", "BenchConfig"), None), (("meta", "seed"), None),
+    (("rows",), []), (("rows", 0), []), (("rows", 0, "iteration"), None),
+    (("models", 0), []), (("models", 0, "gamma"), None), (("models", 0, "switch_index"), []),
+    (("bench_state", "noise_rng", "has_uint32"), 1e308),
+])
+def test_a_crafted_checkpoint_with_a_valid_checksum_is_refused(path, value, one_iteration,
+                                                               tmp_path):
+    """Values of the wrong kind, checksum recomputed (a file someone crafted): a ValueError
+    naming the folder, before anything runs (each of these was a traceback)."""
+    from experiments.campaign import resume
+
+    done, _ = one_iteration
+    shutil.copytree(done, tmp_path / "c")
+    out = tmp_path / "c"
+    doc = json.loads((out / checkpoint.JSON_NAME).read_text())
+    body = doc["checkpoint"]
+    _set(body, path, value)
+    canon = checkpoint._canonical(body)
+    (out / checkpoint.JSON_NAME).write_text(json.dumps(
+        {"sha256": hashlib.sha256(canon).hexdigest(), "checkpoint": body}))
+    with pytest.raises(ValueError, match="unusable checkpoint"):
+        resume(out)
