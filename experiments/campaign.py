@@ -557,12 +557,12 @@ def provenance(state: CampaignState, validation=None) -> dict:
 
 
 def validation_of(state: CampaignState):
-    """:func:`experiments.validation.validate_campaign` of ``state``, computed once per
-    engagement count (the campaign only adds engagements; the result files and the sweep's
-    row both need it)."""
+    """:func:`experiments.validation.validate_campaign` of ``state``, computed once while its
+    rows and model records are the same lists of the same lengths (a campaign only appends
+    to them; the result files and the sweep's row both need it)."""
     from experiments.validation import validate_campaign
 
-    key = (len(state.rows), state.done)
+    key = (state.done, id(state.rows), len(state.rows), id(state.models), len(state.models))
     if state._validated is None or state._validated[0] != key:
         state._validated = (key, validate_campaign(state))
     return state._validated[1]

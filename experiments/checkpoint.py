@@ -93,9 +93,9 @@ class CampaignState:
     change (a trace, once saved, is not changed in place: the campaign only adds traces).
     Not part of the campaign's state."""
     _validated: tuple | None = field(default=None, repr=False, compare=False)
-    """``((rows, done), validation)``: the last :func:`experiments.validation.validate_campaign`
-    of this state, reused while no engagement is added (the result files and a sweep's row
-    read it both). Not part of the campaign's state."""
+    """``(key, validation)``: the last :func:`experiments.validation.validate_campaign` of this
+    state, reused while its rows and model records are unchanged
+    (:func:`experiments.campaign.validation_of`). Not part of the campaign's state."""
 
 
 def _sha256(data: bytes) -> str:

@@ -290,6 +290,10 @@ class BenchConfig:
         10, "-", "DES", "Integrator sub-steps per sensor sample (0.1 ms at 1 kHz).")
 
     def __post_init__(self) -> None:
+        for name in _INT_FIELDS:  # 4096.0 from a file is the integer 4096 (else refused)
+            v = getattr(self, name)
+            if isinstance(v, float) and v.is_integer():
+                object.__setattr__(self, name, int(v))
         _validate(self)
 
     # --- conveniences ----------------------------------------------------------------
@@ -386,10 +390,7 @@ def _validate(cfg: BenchConfig) -> None:
             raise ValueError(f"{f.name} must be finite, got {v!r}")
         if f.name in _INT_FIELDS and (int(v) != v or v < 1):
             raise ValueError(f"{f.name} must be a positive integer, got {v!r}")
-    nonneg = {"load_torque_nm", "load_damping_nms_per_rad", "valve_leak_area_m2",
-              "pressure_noise_bar", "pressure_resolution_bar", "current_noise_a",
-              "temperature_noise_c", "pressure_sensor_time_constant_s", "seal_leakage_m3",
-              "hub_inertia_kgm2", "shaft_damping_nms_per_rad", "tooth_wheel_edge_error_pitches"}
+    nonneg = _NONNEG
     free_sign = {"temperature_c", "solenoid_force_quadratic_n_per_a2"}
     for f in dataclasses.fields(cfg):
         if f.name in _TUPLE_FIELDS or f.name in _STR_FIELDS or f.name in free_sign:
@@ -400,6 +401,7 @@ def _validate(cfg: BenchConfig) -> None:
                 raise ValueError(f"{f.name} must be >= 0, got {v!r}")
         elif v <= 0:
             raise ValueError(f"{f.name} must be > 0, got {v!r}")
+    _check_scale(cfg)
     lo, hi = TEMPERATURE_RANGE_C
     if not lo <= cfg.temperature_c <= hi:
         raise ValueError(f"temperature_c must be within {lo:g}..{hi:g} C (the range of the "
@@ -454,6 +456,61 @@ def _validate(cfg: BenchConfig) -> None:
                          f"got {cfg.tooth_wheel_edge_error_pitches!r}")
     if math.isfinite(cfg.shaft_stiffness_nm_per_rad) and cfg.hub_inertia_kgm2 <= 0.0:
         raise ValueError("hub_inertia_kgm2 must be > 0 with a finite shaft_stiffness_nm_per_rad")
+
+
+_NONNEG = {"load_torque_nm", "load_damping_nms_per_rad", "valve_leak_area_m2",
+           "pressure_noise_bar", "pressure_resolution_bar", "current_noise_a",
+           "temperature_noise_c", "pressure_sensor_time_constant_s", "seal_leakage_m3",
+           "hub_inertia_kgm2", "shaft_damping_nms_per_rad", "tooth_wheel_edge_error_pitches"}
+"""Fields that may be zero (a perfect sensor, no leak, no load); the others must be > 0."""
+
+SCALE_FACTOR = 100.0
+"""A parameter with a finite, non-zero default must lie within this factor of it, either way
+(unless :data:`_RANGES` gives its range): a simulated bench of another size is 0.3-2 times
+the defaults (the presets, :func:`plant.random_config`); a value 10^300 times off is a
+typing error, and it divided by zero, overflowed or asked for terabytes of memory in the
+simulation."""
+
+_RANGES = {
+    "input_speed_rad_s": (1.0, 1500.0),  # a drum speed: up to 14 000 rpm
+    "hub_inertia_kgm2": (0.0, 100.0),
+    "shaft_stiffness_nm_per_rad": (10.0, math.inf),
+    "shaft_damping_nms_per_rad": (0.0, 1.0e5),
+    "input_inertia_kgm2": (1.0e-3, math.inf),
+    "load_torque_nm": (0.0, 1.0e4),
+    "substeps_per_sample": (1, 1000),
+    "solenoid_force_quadratic_n_per_a2": (-280.0, 280.0),  # free sign: 100 x |-2.8|
+}
+"""Ranges of the fields whose default is zero or infinite, or whose size the simulation's
+cost follows (the input speed sets the encoder edges per sample; the sub-steps the time)."""
+
+_SCALE_EXEMPT = {"temperature_c", "inertia_kgm2", "tooth_wheel_teeth"}
+"""Fields with their own range check below."""
+
+_SMALL_OK = _NONNEG | {"encoder_line_error_counts"}
+"""Imperfections and losses: any small value is a better bench, only the upper bound holds."""
+
+
+def _check_scale(cfg: BenchConfig) -> None:
+    """Every number within :data:`_RANGES` or :data:`SCALE_FACTOR` of its default."""
+    for f in dataclasses.fields(cfg):
+        if f.name in _TUPLE_FIELDS or f.name in _STR_FIELDS or f.name in _SCALE_EXEMPT:
+            continue
+        v = getattr(cfg, f.name)
+        if f.name in _RANGES:
+            lo, hi = _RANGES[f.name]
+            if not lo <= v <= hi:
+                raise ValueError(f"{f.name} must be within {lo:g}..{hi:g} "
+                                 f"{f.metadata['unit']}, got {v!r}")
+            continue
+        d = f.default  # the field's literal default
+        if not _is_number(d) or d == 0 or not math.isfinite(d) or v == 0:
+            continue  # zero where allowed: the checks above
+        lo = 0.0 if f.name in _SMALL_OK else d / SCALE_FACTOR
+        if not lo <= v <= d * SCALE_FACTOR:
+            raise ValueError(f"{f.name} must be within a factor of {SCALE_FACTOR:g} of its "
+                             f"default {d:g} {f.metadata['unit']} (a bench of another size is "
+                             f"0.3-2 times the defaults), got {v!r}")
 
 
 def parameter_table(cfg: BenchConfig | None = None) -> str:

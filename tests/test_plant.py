@@ -320,3 +320,29 @@ def test_sensor_imperfections_beyond_what_a_sensor_measures_are_refused(name, va
     with pytest.raises(ValueError, match=name):
         BenchConfig().replace(**{name: value})
     BenchConfig().replace(**{name: 1e-6})  # a near-perfect sensor is fine
+
+
+@pytest.mark.parametrize("name, value", [("line_diameter_m", 1e6),
+                                         ("oil_density_15c_kg_m3", 1e-308),
+                                         ("discharge_coefficient", 1e308),
+                                         ("input_speed_rad_s", 1e6), ("substeps_per_sample", 10**6),
+                                         ("solenoid_force_quadratic_n_per_a2", 1e308),
+                                         ("seal_leakage_m3", 1.0)])
+def test_a_parameter_far_off_any_clutch_is_refused(name, value):
+    """Values 10^6-10^300 times off the default divided by zero, overflowed or asked for
+    terabytes in the simulation; now a ValueError naming the field."""
+    with pytest.raises(ValueError, match=name):
+        BenchConfig().replace(**{name: value})
+
+
+def test_the_bench_family_and_integral_floats_pass_the_range_checks():
+    from plant import BENCH_PRESETS
+
+    for name in BENCH_PRESETS:
+        BenchConfig.from_dict(BENCH_PRESETS[name])
+    for seed in range(300):
+        random_config(seed)
+    cfg = BenchConfig.from_dict({**BenchConfig().to_dict(), "encoder_counts_per_rev": 4096.0})
+    assert cfg.encoder_counts_per_rev == 4096 and isinstance(cfg.encoder_counts_per_rev, int)
+    with pytest.raises(ValueError, match="encoder_counts_per_rev"):
+        BenchConfig().replace(encoder_counts_per_rev=4096.5)

@@ -69,6 +69,7 @@ TOML = {
     "bench_light": "[bench]\ninertia_kgm2 = 1e-9\n",
     "bench_unknown": "[bench]\nfoo = 1\n",
     "bench_number": "bench = 5\n",
+    "bench_far": "[bench]\nline_diameter_m = 1e6\n",
     "bench_teeth": '[bench]\nspeed_sensor = "tooth_wheel"\ntooth_wheel_teeth = 7\n',
     "time_limit": "[controller.solver]\ntime_limit_per_lp_s = 1e-6\n",
 }
@@ -167,6 +168,7 @@ BAD: list = [
           ("bench_light", ["inertia_kgm2", "1e-09"]),
           ("bench_unknown", ["foo"]),
           ("bench_number", ["[bench]", "must be a table"]),
+          ("bench_far", ["line_diameter_m", "factor of 100"]),
           ("bench_teeth", ["tooth_wheel_teeth", "7"]),
       )],
     # ---- campaign: --resume ----
