@@ -562,10 +562,14 @@ def validation_of(state: CampaignState):
     to them; the result files and the sweep's row both need it)."""
     from experiments.validation import validate_campaign
 
-    key = (state.done, id(state.rows), len(state.rows), id(state.models), len(state.models))
-    if state._validated is None or state._validated[0] != key:
-        state._validated = (key, validate_campaign(state))
-    return state._validated[1]
+    hit = state._validated
+    if hit is None or not (hit[0] is state.rows and hit[1] is state.models
+                           and hit[2] == (state.done, len(state.rows), len(state.models))):
+        # the lists themselves are held: compared by identity, never by a reused id()
+        hit = state._validated = (state.rows, state.models,
+                                  (state.done, len(state.rows), len(state.models)),
+                                  validate_campaign(state))
+    return hit[3]
 
 
 RESULT_FILES = ("iterations.csv", "summary.json", "traces.npz", "models.json", "results.mat",

@@ -93,8 +93,9 @@ class CampaignState:
     change (a trace, once saved, is not changed in place: the campaign only adds traces).
     Not part of the campaign's state."""
     _validated: tuple | None = field(default=None, repr=False, compare=False)
-    """``(key, validation)``: the last :func:`experiments.validation.validate_campaign` of this
-    state, reused while its rows and model records are unchanged
+    """``(rows, models, (done, len(rows), len(models)), validation)``: the last
+    :func:`experiments.validation.validate_campaign` of this state, reused while its rows and
+    model records are the same lists of the same lengths
     (:func:`experiments.campaign.validation_of`). Not part of the campaign's state."""
 
 

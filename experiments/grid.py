@@ -257,11 +257,8 @@ def tuned_cache(out: Path, budget: int, jerk_limit: float, base: str = "default"
     shared = load_entry("tuned", _tuned_spec(budget, jerk_limit, base))
     if isinstance(shared, dict) and all(isinstance(shared.get(k), dict)
                                         for k in ("current", "pressure")):
-        from experiments.results import save_json
-
         tuned = {"current": shared["current"], "pressure": shared["pressure"]}
-        save_json(out / TUNED_JSON, {"budget": budget, "jerk_limit": jerk_limit,
-                                     "bench_preset": base, **tuned})
+        _write_tuned(out, budget, jerk_limit, tuned, base)  # the sweep's own copy
         return tuned
     return None
 
@@ -273,12 +270,18 @@ def _tuned_spec(budget: int, jerk_limit: float, base: str) -> dict[str, Any]:
 
 def save_tuned(out: Path, budget: int, jerk_limit: float, tuned: dict[str, dict],
                base: str = "default") -> None:
-    """Keep the tuned profiles (``{"current": ..., "pressure": ...}``) for later sweeps."""
+    """Keep the tuned profiles (``{"current": ..., "pressure": ...}``) for later sweeps, in
+    ``out`` and in the cache folder (:mod:`experiments.cache`)."""
+    _write_tuned(out, budget, jerk_limit, tuned, base)
+    save_entry("tuned", _tuned_spec(budget, jerk_limit, base), tuned)
+
+
+def _write_tuned(out: Path, budget: int, jerk_limit: float, tuned: dict[str, dict],
+                 base: str) -> None:
     from experiments.results import save_json
 
     save_json(out / TUNED_JSON, {"budget": budget, "jerk_limit": jerk_limit,
                                  "bench_preset": base, **tuned})
-    save_entry("tuned", _tuned_spec(budget, jerk_limit, base), tuned)
 
 
 # --------------------------------------------------------------------------------------

@@ -123,9 +123,9 @@ def valve_config(bench_config: BenchConfig | None = None) -> BenchConfig:
     return cfg.replace(**{k: getattr(base, k) for k in NOT_VALVE_FIELDS})
 
 
-@lru_cache(maxsize=1)
 def _code_hash() -> str | None:
-    """SHA-256 of the :data:`_CODE` sources; None where they cannot be read (no cache)."""
+    """SHA-256 of the :data:`_CODE` sources (:func:`experiments.cache.code_hash`, which
+    keeps it per process); None where they cannot be read (no cache)."""
     return _cache.code_hash(_CODE)
 
 

@@ -390,13 +390,12 @@ def _validate(cfg: BenchConfig) -> None:
             raise ValueError(f"{f.name} must be finite, got {v!r}")
         if f.name in _INT_FIELDS and (int(v) != v or v < 1):
             raise ValueError(f"{f.name} must be a positive integer, got {v!r}")
-    nonneg = _NONNEG
     free_sign = {"temperature_c", "solenoid_force_quadratic_n_per_a2"}
     for f in dataclasses.fields(cfg):
         if f.name in _TUPLE_FIELDS or f.name in _STR_FIELDS or f.name in free_sign:
             continue
         v = getattr(cfg, f.name)
-        if f.name in nonneg:
+        if f.name in _NONNEG:
             if v < 0:
                 raise ValueError(f"{f.name} must be >= 0, got {v!r}")
         elif v <= 0:
