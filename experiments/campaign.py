@@ -478,6 +478,8 @@ def summary(state: CampaignState, validation=None) -> dict:
         "final_gamma": last["gamma"], "final_inverse_gamma": 1.0 / last["gamma"],
         "inverse_gamma_unit": inverse_gamma_unit(cfg), "final_p1_bar": last["p1_bar"],
         "command_sent": command_sent(state),
+        "driveline_mode_hz": None if (dm := state.controller.driveline_mode) is None else dm[0],
+        "driveline_damping_ratio": None if dm is None else dm[1],
         "final_pressure_validation_fit_pct": val.get("pressure_validation_fit_pct"),
         "final_slip_validation_fit_pct": val.get("slip_validation_fit_pct"),
         "seed": m.get("seed"), "inner_loop": m.get("inner_loop"),

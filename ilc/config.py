@@ -321,12 +321,50 @@ class JerkGuard:
               "in (0, 1)")
 
 
+@dataclass(frozen=True)
+class DrivelineCheck:
+    """Watch the measured slip for a driveline mode: a diagnostic, the plan is unchanged.
+
+    Beside the slip model, a slip-rate model with ``nb`` numerator coefficients and
+    ``n_poles`` poles (the rigid pressure-to-torque lag and the pair of a shaft between the
+    clutch hub and the load) is fitted to the same slip segments. A pair of its poles with a
+    damping ratio below ``max_damping_ratio`` and a frequency within ``band_hz`` is the
+    driveline's first mode with the clutch slipping, and the controller says so once
+    (a warning, ``summary.json``'s ``driveline_mode_hz``). Why: on such a driveline the
+    speed sensor reads the hub, which rings at that mode; the slip model (one numerator
+    coefficient, two poles) then spends its poles on the ringing and its kiss point on the
+    rest, and the LP's comfort rows bound the hub's slip, not the load's. First modes of
+    drivelines lie at 5-20 Hz with damping ratios 0.05-0.2; the pressure-to-torque path of a
+    rigid bench fits as a pair damped at 0.34 or more (docs/design-notes.md, "A driveline
+    mode in the measured slip").
+    """
+
+    nb: int = 3
+    n_poles: int = 3
+    max_damping_ratio: float = 0.3
+    band_hz: tuple[float, float] = (2.0, 25.0)
+
+    def __post_init__(self) -> None:
+        for name, low in (("nb", 1), ("n_poles", 2)):
+            v = getattr(self, name)
+            _need(self, name, isinstance(v, int) and not isinstance(v, bool) and v >= low,
+                  f"an integer >= {low}")
+        _need(self, "max_damping_ratio", _finite(self.max_damping_ratio)
+              and 0.0 < self.max_damping_ratio < 1.0, "in (0, 1)")
+        band = self.band_hz
+        ok = (isinstance(band, tuple | list) and len(band) == 2
+              and all(_finite(v) for v in band) and 0.0 < band[0] < band[1])
+        _need(self, "band_hz", ok, "two frequencies 0 < low < high, Hz")
+        if ok:
+            object.__setattr__(self, "band_hz", (float(band[0]), float(band[1])))
+
+
 _EXTENSIONS = {"valve_dead_zone": ValveDeadZone, "slip_integrator": SlipIntegrator,
                "pressure_poles": PressurePoleLimit, "tail": LockupTail,
                "kiss_floor": KissFloor, "measured_s1": MeasuredS1, "contact": ContactShaping,
                "p1_step": P1StepScaling, "model_dead_band": ModelDeadBand,
                "settled": SettledBands, "update_gate": UpdateGate, "jerk_guard": JerkGuard,
-               "gamma_decay": SignChangeDecay}
+               "gamma_decay": SignChangeDecay, "driveline_check": DrivelineCheck}
 
 
 @dataclass(frozen=True)
@@ -357,7 +395,8 @@ class ControllerConfig:
     p1_0_bar : float
         Initial transition pressure, bar.
     valve_dead_zone, slip_integrator, pressure_poles, tail, kiss_floor, measured_s1, contact,
-    p1_step, model_dead_band, settled, update_gate, jerk_guard, gamma_decay
+    p1_step, model_dead_band, settled, update_gate, jerk_guard, gamma_decay,
+    driveline_check
         Extension blocks (see their classes); None: off.
     """
 
@@ -383,6 +422,7 @@ class ControllerConfig:
     update_gate: UpdateGate | None = None
     jerk_guard: JerkGuard | None = None
     gamma_decay: SignChangeDecay | None = None
+    driveline_check: DrivelineCheck | None = None
 
     def __post_init__(self) -> None:
         if self.command_kind not in COMMAND_KINDS:

@@ -169,6 +169,8 @@ class LearningController:
         JerkGuard` lowers it)."""
         self._gamma_signs = (0, 0)
         """(sign of the last non-zero C of eq. 2, sign changes so far)."""
+        self._driveline_said_hz: float | None = None
+        """The driveline mode last warned about, Hz (:class:`~ilc.config.DrivelineCheck`)."""
 
     # -- what the plan is made of ---------------------------------------------------------
     @property
@@ -572,8 +574,32 @@ class LearningController:
             switch = self._switch_index(None if used is None else int(used.k1), t_start)
             updates = ({"all": switch} if isinstance(switch, str)
                        else self.bank.update(u, p, s, switch))
+            self._say_driveline()
         return self._report(plan, t_start, s1, fits, time.perf_counter() - t0, updates,
                             before=before)
+
+    @property
+    def driveline_mode(self) -> tuple[float, float] | None:
+        """``(frequency_hz, damping_ratio)`` of the driveline mode seen in the measured slip
+        (:meth:`ModelBank.driveline_mode`), or None."""
+        return self.bank.driveline_mode()
+
+    DRIVELINE_MOVE = 0.2
+    """Relative change of the driveline mode's frequency that is warned about again."""
+
+    def _say_driveline(self) -> None:
+        """Warn once where the measured slip shows a driveline mode (and again where its
+        frequency moves by more than :attr:`DRIVELINE_MOVE`): the plan's comfort rows then
+        bound the clutch hub's slip, not the load's."""
+        mode = self.bank.driveline_mode()
+        said = self._driveline_said_hz
+        if mode is None or (said is not None and abs(mode[0] / said - 1.0) < self.DRIVELINE_MOVE):
+            return
+        self._driveline_said_hz = mode[0]
+        log.warning("the measured slip rings with a driveline mode at %.1f Hz (damping ratio "
+                    "about %.2f): the output speed sensor reads a clutch hub that a compliant "
+                    "shaft joins to the load; the slip model and the LP's comfort rows see the "
+                    "hub, so the load's jerk can exceed the plan's", mode[0], mode[1])
 
     def measured_jerk_ratios(self, measurement: Measurement, k1: int, t_start_s: float
                              ) -> tuple[float, float]:

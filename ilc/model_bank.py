@@ -16,7 +16,7 @@ import numpy as np
 
 from identification import BatchRecursiveOE, OutputErrorModel
 from identification.segments import split_engagement
-from ilc.config import ControllerConfig, UpdateGate
+from ilc.config import ControllerConfig, DrivelineCheck, UpdateGate
 from ilc.lowlevel import ModelSet
 
 log = logging.getLogger("ilc")
@@ -69,6 +69,17 @@ class ModelBank:
         ``restart_after``)."""
         self.reidentified = dict.fromkeys(PHASES, 0)
         """Models re-identified from one engagement alone, per model."""
+        check = config.driveline_check
+        self.driveline: BatchRecursiveOE | None = (
+            None if check is None else self._driveline_estimator(check))
+        """The slip-rate model of :class:`~ilc.config.DrivelineCheck` (None: off); it only
+        watches, no plan uses it."""
+
+    def _driveline_estimator(self, check: DrivelineCheck) -> BatchRecursiveOE:
+        est = self.config.estimation
+        return BatchRecursiveOE(check.nb, check.n_poles, est.nk, offset="input",
+                                stability_radius=0.999, sample_time_s=self.config.sample_time_s,
+                                forgetting=est.forgetting, passes=est.passes)
 
     def new_estimator(self, name: str) -> BatchRecursiveOE:
         """A fresh estimator of model ``name`` (one of :data:`PHASES`), with no memory.
@@ -121,9 +132,12 @@ class ModelBank:
     def state_dict(self) -> dict:
         """The three estimators' states, JSON-safe (:meth:`load_state_dict` restores them
         exactly); also what the controller reverts to."""
-        return {"version": self.version, "refused": dict(self.refused),
-                "mismatch": dict(self.mismatch), "reidentified": dict(self.reidentified),
-                "estimators": [e.state_dict() for e in self.estimators()]}
+        out = {"version": self.version, "refused": dict(self.refused),
+               "mismatch": dict(self.mismatch), "reidentified": dict(self.reidentified),
+               "estimators": [e.state_dict() for e in self.estimators()]}
+        if self.driveline is not None:
+            out["driveline"] = self.driveline.state_dict()
+        return out
 
     def load_state_dict(self, state: dict) -> None:
         """Go back to a :meth:`state_dict` (the report histories start anew)."""
@@ -138,7 +152,21 @@ class ModelBank:
                 raise ValueError(f"the {name} estimator of the state has orders "
                                  f"{(new.nb, new.nf, new.nk)}, this bank "
                                  f"{(old.nb, old.nf, old.nk)}")
+        drive = None
+        check = self.config.driveline_check
+        if check is not None:  # a state without one (older, or the check was off): afresh
+            drive = self._driveline_estimator(check)
+            if state.get("driveline") is not None:
+                try:
+                    drive = BatchRecursiveOE.from_state_dict(state["driveline"])
+                except (KeyError, TypeError) as exc:
+                    raise ValueError(f"not a model-bank state: {exc}") from None
+                if (drive.nb, drive.nf) != (check.nb, check.n_poles):
+                    raise ValueError(f"the driveline estimator of the state has orders "
+                                     f"{(drive.nb, drive.nf)}, this bank "
+                                     f"{(check.nb, check.n_poles)}")
         self.filling_pressure, self.slip_pressure, self.slip = ests
+        self.driveline = drive
         self.version = int(state.get("version", self.version)) + 1
         for counts, key in ((self.refused, "refused"), (self.mismatch, "mismatch"),
                             (self.reidentified, "reidentified")):
@@ -284,4 +312,52 @@ class ModelBank:
             out[name] = (f"{'accepted' if rep.accepted else 'kept'}: fit "
                          f"{rep.fit_before_pct:.1f} -> {rep.fit_after_pct:.1f} % "
                          f"({rep.reason})")
+        if self.driveline is not None:
+            self._update_driveline(u, p, s, switch)
         return out
+
+    def _update_driveline(self, u: np.ndarray, p: np.ndarray, s: np.ndarray, switch: int
+                          ) -> None:
+        """The :class:`~ilc.config.DrivelineCheck` model on this engagement's slip segment
+        (the slip rate, as the slip model's estimator sees it), kept only where it fits its
+        own batch at the update gate's floor (0 % without a gate)."""
+        check, est, drive = self.config.driveline_check, self.config.estimation, self.driveline
+        try:
+            sg = split_engagement(u, p, s, switch_index=switch, nb=max(est.nb, check.nb),
+                                  nf=check.n_poles + 1, nk=est.nk, lockup_margin=0).slip
+            past = np.atleast_1d(np.asarray(sg.y_past, dtype=float))
+            rate = np.diff(np.concatenate([past[-1:], sg.y]))
+            n_u = drive.nb + drive.nk - 1
+            up = np.atleast_1d(np.asarray(sg.u_past, dtype=float))
+            before = drive.snapshot()
+            drive.update(sg.u, rate, y_past=np.diff(past),
+                         u_past=up[up.size - n_u:] if n_u > 0 else None)
+        except ValueError as exc:
+            log.info("driveline check not updated: %s", exc)
+            return
+        rep = drive.last_report
+        gate = self.config.update_gate
+        floor = gate.min_fit_pct if gate is not None else 0.0
+        if rep.accepted and not rep.fit_after_pct >= floor:
+            drive.restore(before)
+
+    def driveline_mode(self) -> tuple[float, float] | None:
+        """The driveline mode the :class:`~ilc.config.DrivelineCheck` model shows in the
+        measured slip: ``(frequency_hz, damping_ratio)`` of its least damped pole pair where
+        that is damped below the check's limit within its band, else None (also with the
+        check off or before its first fit). The frequency is the mode's with the clutch
+        slipping (hub and load against the shaft), from the z-plane pole ``z = exp(s Ts)``."""
+        check, drive = self.config.driveline_check, self.driveline
+        if check is None or drive is None or drive.model is None:
+            return None
+        poles = np.roots(np.concatenate([[1.0], drive.model.f]))
+        ts = self.config.sample_time_s
+        best = None
+        for z in poles[(poles.imag > 1e-9) & (np.abs(poles) > 0)]:
+            sc = np.log(z) / ts
+            wn = abs(sc)
+            zeta, f_hz = -sc.real / wn, wn / (2.0 * math.pi)
+            if zeta < check.max_damping_ratio and check.band_hz[0] <= f_hz <= check.band_hz[1] \
+                    and (best is None or zeta < best[1]):
+                best = (float(f_hz), float(zeta))
+        return best

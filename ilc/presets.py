@@ -22,6 +22,7 @@ from __future__ import annotations
 from ilc.config import (
     ContactShaping,
     ControllerConfig,
+    DrivelineCheck,
     FeedforwardProfile,
     KissFloor,
     LockupTail,
@@ -86,7 +87,7 @@ def default(command_kind: str = "pressure") -> ControllerConfig:
         laws=LearningLaws(rho=-0.6), gamma0=1.0 / 5.5, p1_0_bar=6.0,
         slip_integrator=SlipIntegrator(), pressure_poles=PressurePoleLimit(),
         kiss_floor=KissFloor(), measured_s1=MeasuredS1(), p1_step=P1StepScaling(),
-        update_gate=UpdateGate())
+        update_gate=UpdateGate(), driveline_check=DrivelineCheck())
     extensions = dict(pressure_piston=PressureDrivenPiston(), pressure_ramp=PressureRamp(),
                       switch_jerk=SwitchJerk(), landing=Landing(), piston_pole_hz=1.5,
                       sddot_max_per_s2=8.0)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import itertools
+import logging
 import time
 
 import numpy as np
@@ -163,6 +164,45 @@ def test_an_optimal_answer_violating_a_row_is_refused(exact, solver, path):
     res = opt.solve(models, REFERENCE_GAMMA, REFERENCE_P1_BAR)
     assert res.status == "inaccurate" and res.n_lps == 1 and len(fake.calls) == 1
     assert res.k1 is None and res.command is None
+
+
+class FreshAgainBackend(FakeBackend):
+    """A warm back end whose answers violate a row, and whose from-scratch solve (the
+    HiGHS back end's ``solve_fresh``) is exact, or as wrong (``fresh_delta``)."""
+
+    def __init__(self, delta: float, fresh_delta: float = 0.0) -> None:
+        super().__init__(delta)
+        self.fresh_delta = fresh_delta
+        self.fresh_calls: list[int] = []
+
+    def solve_fresh(self, inst) -> LPOutcome:
+        self.fresh_calls.append(inst.structure.k1)
+        delta, self.delta = self.delta, self.fresh_delta
+        try:
+            return self.solve(inst)
+        finally:
+            self.delta = delta
+
+
+def test_a_violating_warm_answer_is_solved_again_from_scratch(exact, caplog):
+    """A back end that can solve from scratch gets a second chance before the answer is
+    refused: the search then goes on and ends at the exact K1* with the exact answer; where
+    the second answer violates the rows too, it is refused as before."""
+    models = reference_models()
+    opt = LowLevelOptimizer(reference_spec())
+    fake = FreshAgainBackend(1e-3)
+    opt._backends[("HIGHS", "warm")] = fake
+    with caplog.at_level(logging.INFO, logger="ilc"):
+        res = opt.solve(models, REFERENCE_GAMMA, REFERENCE_P1_BAR)
+    assert res.ok and res.k1 == exact.k1
+    assert fake.fresh_calls and set(fake.fresh_calls) <= set(fake.calls)
+    np.testing.assert_allclose(res.pressure_bar, exact.pressure_bar, atol=1e-9)
+    assert any("solved again from scratch" in r.getMessage() for r in caplog.records)
+    opt = LowLevelOptimizer(reference_spec())
+    fake = FreshAgainBackend(1e-3, fresh_delta=1e-3)
+    opt._backends[("HIGHS", "warm")] = fake
+    res = opt.solve(models, REFERENCE_GAMMA, REFERENCE_P1_BAR, k1=exact.k1)
+    assert res.status == "inaccurate" and res.command is None and fake.fresh_calls == [exact.k1]
 
 
 @pytest.mark.parametrize("solver,path", PATHS)

@@ -46,9 +46,8 @@ def test_default_is_the_paper_plus_named_extensions(kind):
     cfg = presets.default(kind)
     on = set(cfg.extensions())
     expected = {"slip_integrator", "pressure_poles", "tail", "kiss_floor", "measured_s1",
-                "p1_step", "update_gate", "lp.pressure_piston", "lp.pressure_ramp",
-                "lp.switch_jerk",
-                "lp.landing"}
+                "p1_step", "update_gate", "driveline_check", "lp.pressure_piston",
+                "lp.pressure_ramp", "lp.switch_jerk", "lp.landing"}
     if kind == "current":
         expected |= {"valve_dead_zone"}
     else:

@@ -12,6 +12,7 @@ problems and the persistent HiGHS models with their bases.
 
 from __future__ import annotations
 
+import logging
 import math
 import time
 from collections.abc import Sequence
@@ -34,6 +35,8 @@ from ilc.lowlevel.lp import (
     LPStructure,
 )
 from ilc.lowlevel.spec import PATHS, SEARCHES, SOLVERS, LPSpec, SolverOptions
+
+_log = logging.getLogger("ilc")
 
 INFEASIBLE_BRACKET = "infeasible_bracket"
 """Result status: no feasible K1 in the bracket."""
@@ -252,7 +255,18 @@ class LowLevelOptimizer:
                              message=f"{name} failed at K1={k1}: {type(exc).__name__}: {exc}")
         if out.status == OPTIMAL:
             viol = inst.max_violation(out.x)
-            if not viol <= self.options.feas_tol:
+            if not viol <= self.options.feas_tol and not fresh and hasattr(be, "solve_fresh"):
+                # a warm start can end on a vertex a little outside the rows (seen once,
+                # 2.6e-5, docs/design-notes.md): from scratch on a fresh model before refusing
+                _log.info("%s: the answer at K1=%d violates the rows by %.3g; solved again "
+                          "from scratch", name, k1, viol)
+                try:
+                    out = be.solve_fresh(inst)
+                except Exception as exc:  # noqa: BLE001 - any solver failure becomes a status
+                    return LPOutcome(SOLVER_ERROR, time_s=time.perf_counter() - t0, message=(
+                        f"{name} failed at K1={k1}: {type(exc).__name__}: {exc}"))
+                viol = inst.max_violation(out.x) if out.status == OPTIMAL else 0.0
+            if out.status == OPTIMAL and not viol <= self.options.feas_tol:
                 return LPOutcome(INACCURATE, time_s=out.time_s, message=(
                     f"{name} called K1={k1} optimal but its answer violates the LP's rows or "
                     f"bounds by {viol:.3g} > feas_tol={self.options.feas_tol:g}; refused"))
