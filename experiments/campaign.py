@@ -864,6 +864,12 @@ def format_summary(state: CampaignState, out: Path) -> str:
             "jerk are seen through them late and coarsely, and on such benches, above all "
             "with a compliant driveline, the controller does not yet converge reliably "
             "(README: 'Any clutch: what holds today').", 100)
+    if s.get("driveline_mode_hz") is not None:
+        lines += textwrap.wrap(
+            f"note: the measured slip rings with a driveline mode at "
+            f"{s['driveline_mode_hz']:.1f} Hz (damping ratio about "
+            f"{s['driveline_damping_ratio']:.2f}); the plan's comfort rows see the clutch hub, "
+            "not the load (README: 'Any clutch: what holds today').", 100)
     return "\n".join(lines)
 
 

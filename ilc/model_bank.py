@@ -52,6 +52,9 @@ class ModelBank:
     ----------
     filling_pressure, slip_pressure, slip : BatchRecursiveOE
         The estimators; ``slip`` identifies the slip rate with the slip integrator.
+    driveline : BatchRecursiveOE or None
+        The slip-rate model of the :class:`~ilc.config.DrivelineCheck` (None: off), fitted
+        to the slip model's segments; it only watches (:meth:`driveline_mode`).
     """
 
     def __init__(self, config: ControllerConfig) -> None:
@@ -72,8 +75,6 @@ class ModelBank:
         check = config.driveline_check
         self.driveline: BatchRecursiveOE | None = (
             None if check is None else self._driveline_estimator(check))
-        """The slip-rate model of :class:`~ilc.config.DrivelineCheck` (None: off); it only
-        watches, no plan uses it."""
 
     def _driveline_estimator(self, check: DrivelineCheck) -> BatchRecursiveOE:
         est = self.config.estimation
@@ -130,8 +131,9 @@ class ModelBank:
         return models
 
     def state_dict(self) -> dict:
-        """The three estimators' states, JSON-safe (:meth:`load_state_dict` restores them
-        exactly); also what the controller reverts to."""
+        """The estimators' states (the three models', and the driveline check's where it is
+        on), JSON-safe (:meth:`load_state_dict` restores them exactly); also what the
+        controller reverts to."""
         out = {"version": self.version, "refused": dict(self.refused),
                "mismatch": dict(self.mismatch), "reidentified": dict(self.reidentified),
                "estimators": [e.state_dict() for e in self.estimators()]}

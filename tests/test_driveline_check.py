@@ -11,11 +11,12 @@ import dataclasses
 import json
 import logging
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
 
-from experiments.campaign import new_campaign, run_campaign, summary
+from experiments.campaign import format_summary, new_campaign, run_campaign, summary
 from ilc.config import DrivelineCheck, from_dict, to_dict
 from ilc.model_bank import ModelBank
 from ilc.presets import default, paper
@@ -55,6 +56,8 @@ def test_transmission_mode_found_from_the_sensors(transmission_state):
     s = summary(transmission_state)
     assert s["driveline_mode_hz"] == pytest.approx(f_hz)
     assert s["driveline_damping_ratio"] == pytest.approx(zeta)
+    text = format_summary(transmission_state, Path("out")).replace("\n", " ")
+    assert f"driveline mode at {f_hz:.1f} Hz" in text
 
 
 @pytest.mark.parametrize("f_hz,zeta", [(6.0, 0.08), (14.0, 0.15)])
@@ -76,6 +79,7 @@ def test_rigid_bench_shows_no_mode():
     assert drive is not None and drive.model is not None  # it was fitted, and is damped
     s = summary(st)
     assert s["driveline_mode_hz"] is None and s["driveline_damping_ratio"] is None
+    assert "driveline mode" not in format_summary(st, Path("out"))
 
 
 def test_the_check_only_watches(transmission_state):
