@@ -130,6 +130,11 @@ def test_campaign_on_the_example_bench_writes_every_result_file(tmp_path):
     s = json.loads((out / "summary.json").read_text())
     assert s["temperature_c"] == 70.0 and s["inertia_kgm2"] == 8.4  # declared by the bench
     assert s["command_kind"] == "pressure"
+    # the driveline check sees the bench's shaft from its sensors (the bench's own physics)
+    from experiments.examples.user_bench import Parameters
+    f_hz, zeta = Parameters().shaft_mode()
+    assert abs(s["driveline_mode_hz"] / f_hz - 1.0) < 0.05
+    assert 0.0 < s["driveline_damping_ratio"] < 0.3
     meta = json.loads((out / "checkpoint.json").read_text())["checkpoint"]["meta"]
     assert meta["bench_module"] == str(EXAMPLE) and meta["bench_factory"] == "make_bench"
     assert meta["bench_args"] == {"temperature_c": 70, "seed": 3}
