@@ -369,23 +369,33 @@ def write_report(sweep_dir: str | Path) -> Path:
         if last_only:
             out.append(f"{last_only} campaign(s) 'converged' only at their last iteration "
                        "(no later engagement confirms it).")
+        checked = "driveline_mode_hz" in rand[0]  # sweeps before the driveline check: not
+        if checked:
+            seen = [r for r in rand if math.isfinite(_num(r.get("driveline_mode_hz")))]
+            rest = [r for r in rand if r not in seen]
+            out.append("")
+            out.append(f"The controller's driveline check saw a driveline mode in the measured "
+                       f"slip of {len(seen)} / {n} plants (success among them "
+                       f"{sum(map(is_success, seen))} / {len(seen)}, among the others "
+                       f"{sum(map(is_success, rest))} / {len(rest)}).")
         bad = [r for r in rand if not is_success(r)]
         if bad:
             out.append("")
             out.append("Plants that did not succeed:")
             out.append("")
             out.append("| plant | status | converged at | engagement time [s] | "
-                       "max jerk [rad/s^3] | error |")
-            out.append("|---|---|---|---|---|---|")
+                       "max jerk [rad/s^3] | driveline mode seen [Hz] | error |")
+            out.append("|---|---|---|---|---|---|---|")
             for r in bad[:30]:
                 m = learning_metrics(r)
                 conv = m["converged_iteration"]
                 out.append(f"| `{r['name']}` | {r.get('status')} | "
                            f"{conv if conv is not None else '-'} "
                            f"| {_fmt(m['engagement_time_s'])} | {_fmt0(m['max_abs_jerk'])} "
+                           f"| {_fmt(_num(r.get('driveline_mode_hz')), 1)} "
                            f"| {r.get('error', '')} |")
             if len(bad) > 30:
-                out.append(f"| ... {len(bad) - 30} more | | | | | |")
+                out.append(f"| ... {len(bad) - 30} more | | | | | | |")
         out.append("")
 
     failed = [r for r in rows if r.get("status") == "failed"]

@@ -206,6 +206,40 @@ def test_cli_report_without_a_sweep(tmp_path, capsys):
     assert "sweep.csv" in err and len(err.strip().splitlines()) == 1
 
 
+def _random_rows(modes):
+    return [{"name": f"plant_{i:03d}", "group": "random", "status": "ok", "iterations": "12",
+             "converged_iteration": "6" if i % 2 == 0 else "", "converged_engagement_time_s":
+             "0.9", "converged_max_abs_jerk": "500", "final_engagement_time_s": "0.9",
+             "final_max_abs_jerk": "500" if i % 2 == 0 else "1500", "jerk_limit": "600",
+             **({} if m is False else {"driveline_mode_hz": "" if m is None else str(m)})}
+            for i, m in enumerate(modes)]
+
+
+def _write_sweep_csv(d: Path, rows: list[dict]) -> None:
+    d.mkdir(parents=True, exist_ok=True)
+    with open(d / "sweep.csv", "w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+
+
+def test_report_counts_the_plants_whose_driveline_mode_was_seen(tmp_path):
+    """Plants 0-3: a mode seen on 1 and 2 (plant 2 succeeds); the failing ones name it."""
+    from experiments.report import write_report
+
+    _write_sweep_csv(tmp_path / "new", _random_rows([None, 11.04, 6.5, None]))
+    text = write_report(tmp_path / "new").read_text()
+    assert "driveline mode in the measured slip of 2 / 4 plants (success among them 1 / 2, " \
+           "among the others 1 / 2)" in text
+    assert "| `plant_001` | ok | - | 0.900 | 1500 | 11.0 |" in text
+    assert "| `plant_003` | ok | - | 0.900 | 1500 | - |" in text
+    # a sweep written before the check: no count, the column empty
+    _write_sweep_csv(tmp_path / "old", _random_rows([False] * 4))
+    text = write_report(tmp_path / "old").read_text()
+    assert "driveline check saw" not in text
+    assert "| `plant_001` | ok | - | 0.900 | 1500 | - |" in text
+
+
 def test_cli_sweep_with_baselines_report_and_figure(tmp_path, capsys):
     """The whole pipeline, tiny: one grid condition, one random plant, 5-engagement searches."""
     out = tmp_path / "sw"
