@@ -25,6 +25,7 @@ Run ``python -m benchmarks.campaign`` (or ``clutch-ilc bench``).
 from __future__ import annotations
 
 import concurrent.futures as cf
+import logging
 import multiprocessing as mp
 import os
 import statistics
@@ -114,7 +115,11 @@ def benchmark_campaign(config: BenchConfig | None = None, *, iterations: int = 1
 
 
 def _condition(index: int, iterations: int) -> float:
-    """One sweep condition: random plant ``index`` (40 C, 8.4 kg m2); its wall time, s."""
+    """One sweep condition: random plant ``index`` (40 C, 8.4 kg m2); its wall time, s.
+    The controller's log (what it learned of the plant) is not the benchmark's output: only
+    errors reach the console from the pool's workers."""
+    for name in ("ilc", "identification"):
+        logging.getLogger(name).setLevel(logging.ERROR)
     t0 = time.perf_counter()
     benchmark_campaign(random_config(index), iterations=iterations, seed=index)
     return time.perf_counter() - t0
