@@ -458,6 +458,7 @@ def summary(state: CampaignState, validation=None) -> dict:
     val = validation_columns(v, int(last["iteration"])) if rows else {}
     cfg = state.controller.config
     m = state.meta
+    mode = state.controller.bank.driveline_mode()  # (Hz, damping ratio) or None
     out = {
         "iterations": len(rows), "temperature_c": m.get("temperature_c"),
         "inertia_kgm2": m.get("inertia_kgm2"), "jerk_limit": last["jerk_limit"],
@@ -478,8 +479,8 @@ def summary(state: CampaignState, validation=None) -> dict:
         "final_gamma": last["gamma"], "final_inverse_gamma": 1.0 / last["gamma"],
         "inverse_gamma_unit": inverse_gamma_unit(cfg), "final_p1_bar": last["p1_bar"],
         "command_sent": command_sent(state),
-        "driveline_mode_hz": None if (dm := state.controller.driveline_mode) is None else dm[0],
-        "driveline_damping_ratio": None if dm is None else dm[1],
+        "driveline_mode_hz": None if mode is None else mode[0],
+        "driveline_damping_ratio": None if mode is None else mode[1],
         "final_pressure_validation_fit_pct": val.get("pressure_validation_fit_pct"),
         "final_slip_validation_fit_pct": val.get("slip_validation_fit_pct"),
         "seed": m.get("seed"), "inner_loop": m.get("inner_loop"),

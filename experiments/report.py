@@ -371,8 +371,9 @@ def write_report(sweep_dir: str | Path) -> Path:
                        "(no later engagement confirms it).")
         checked = "driveline_mode_hz" in rand[0]  # sweeps before the driveline check: not
         if checked:
-            seen = [r for r in rand if math.isfinite(_num(r.get("driveline_mode_hz")))]
-            rest = [r for r in rand if r not in seen]
+            has_mode = [math.isfinite(_num(r.get("driveline_mode_hz"))) for r in rand]
+            seen = [r for r, m in zip(rand, has_mode, strict=True) if m]
+            rest = [r for r, m in zip(rand, has_mode, strict=True) if not m]
             out.append("")
             out.append(f"The controller's driveline check saw a driveline mode in the measured "
                        f"slip of {len(seen)} / {n} plants (success among them "

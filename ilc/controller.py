@@ -578,12 +578,6 @@ class LearningController:
         return self._report(plan, t_start, s1, fits, time.perf_counter() - t0, updates,
                             before=before)
 
-    @property
-    def driveline_mode(self) -> tuple[float, float] | None:
-        """``(frequency_hz, damping_ratio)`` of the driveline mode seen in the measured slip
-        (:meth:`ModelBank.driveline_mode`), or None."""
-        return self.bank.driveline_mode()
-
     DRIVELINE_MOVE = 0.2
     """Relative change of the driveline mode's frequency that is warned about again."""
 

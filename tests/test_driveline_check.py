@@ -48,7 +48,7 @@ def test_transmission_mode_found_from_the_sensors(transmission_state):
     the check's frequency within 5 %, its damping ratio below the check's 0.3."""
     cfg = bench_preset("transmission")
     f_true, z_true = driveline_mode(cfg)
-    mode = transmission_state.controller.driveline_mode
+    mode = transmission_state.controller.bank.driveline_mode()
     assert mode is not None
     f_hz, zeta = mode
     assert abs(f_hz / f_true - 1.0) < 0.05
@@ -66,7 +66,7 @@ def test_other_shafts(f_hz, zeta):
     feed-forward engagement and one optimised engagement."""
     st = _campaign(_shaft(f_hz, zeta), 1)
     f_true = driveline_mode(_shaft(f_hz, zeta))[0]
-    mode = st.controller.driveline_mode
+    mode = st.controller.bank.driveline_mode()
     assert mode is not None and abs(mode[0] / f_true - 1.0) < 0.10
 
 
@@ -74,7 +74,7 @@ def test_rigid_bench_shows_no_mode():
     """The default bench (rigid shaft, encoders): the pressure-to-torque path is a well
     damped pair, never a driveline mode; the summary says null."""
     st = _campaign(BenchConfig(), 3)
-    assert st.controller.driveline_mode is None
+    assert st.controller.bank.driveline_mode() is None
     drive = st.controller.bank.driveline
     assert drive is not None and drive.model is not None  # it was fitted, and is damped
     s = summary(st)
@@ -86,7 +86,7 @@ def test_the_check_only_watches(transmission_state):
     """With the check off the campaign's numbers are the same, bit for bit."""
     off = dataclasses.replace(default(), driveline_check=None)
     st = _campaign(bench_preset("transmission"), 2, controller_config=off)
-    assert st.controller.driveline_mode is None
+    assert st.controller.bank.driveline_mode() is None
     for a, b in zip(st.rows, transmission_state.rows, strict=True):
         for key in ("engagement_time_s", "max_abs_jerk", "gamma", "p1_bar"):
             assert a[key] == b[key] or (math.isnan(a[key]) and math.isnan(b[key]))
