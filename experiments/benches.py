@@ -34,6 +34,7 @@ a real bench has none to restore) is not, so the numbers differ from an uninterr
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import importlib
 import importlib.util
@@ -61,6 +62,17 @@ DEFAULT_COMMAND_KIND = "pressure"
 """Command of a bench that declares no ``command_kind``: a pressure target in bar (the
 shipped controller's); a bench driven by a valve current declares ``command_kind =
 "current"``."""
+
+
+
+class BenchError(ValueError):
+    """A user's bench failed in an engagement, or returned what the protocol does not allow.
+
+    Raised by :class:`UserBench` with the bench named and the bench's own message on one
+    line; the engagements before it are in the campaign's checkpoint (the command line
+    says how to continue with ``--resume``).
+    """
+
 
 _KEY = re.compile(r"[A-Za-z_][A-Za-z0-9_]*\Z")
 _INT = re.compile(r"[+-]?\d+\Z")
@@ -279,10 +291,14 @@ def describe(bench: Bench, meta: dict[str, Any]) -> dict[str, Any]:
 class UserBench:
     """A user's bench as a campaign runs it: every attribute forwarded, ``engage`` checked.
 
-    Each engagement must be an :class:`~plant.interface.Engagement` with a
-    :class:`~plant.interface.Measurement` of at least 10 samples (``ValueError`` naming the
-    factory otherwise: a bench error is reported, not a stack trace from deep in the
-    controller). Where the campaign's ``meta`` has no temperature, the mean measured oil
+    Each engagement must be an :class:`~plant.interface.Engagement` whose
+    :class:`~plant.interface.Measurement` holds arrays of numbers on the protocol's grid:
+    ``round(len(command) x command_sample_time / sample_time)`` samples (one more or fewer
+    is accepted: a bench's rounding), time stamps from 0 in steps of ``sample_time``.
+    Anything else, and any exception of the bench's ``engage`` or ``get_state``, is a
+    :class:`BenchError` naming the bench: a bench error is reported, not a stack trace from
+    deep in the controller, and not learnt from. The measurement's channels are handed on
+    as float arrays. Where the campaign's ``meta`` has no temperature, the mean measured oil
     temperature of the first engagement is written into it (``temperature_source``
     "measured"), so the result files say what the oil was.
     """
@@ -293,21 +309,34 @@ class UserBench:
         self.sample_time = bench.sample_time
 
     def __getattr__(self, name: str) -> Any:
-        if name.startswith("__") or name in ("_bench", "_meta"):
+        if name.startswith("__") or name in ("_bench", "_meta", "_state_warned"):
             raise AttributeError(name)
         return getattr(self._bench, name)
 
     def engage(self, command: np.ndarray, command_sample_time: float, *, kind: str
                ) -> Engagement:
         """:meth:`plant.interface.Bench.engage` of the user's bench, with its result checked."""
-        e = self._bench.engage(command, command_sample_time, kind=kind)
         who = self._meta.get("bench_spec", "the bench")
+        try:
+            e = self._bench.engage(command, command_sample_time, kind=kind)
+        except Exception as exc:  # noqa: BLE001 - the user's code: report it, on one line
+            raise BenchError(f"{who}: engage() raised {type(exc).__name__}: "
+                             f"{_one_line(exc)}") from exc
         if not isinstance(e, Engagement):
-            raise ValueError(f"{who}: engage() returned a {type(e).__name__}, not a "
+            raise BenchError(f"{who}: engage() returned a {type(e).__name__}, not a "
                              "plant.interface.Engagement")
         m = e.measurement
-        if not isinstance(m, Measurement) or np.asarray(m.t).size < 10:
-            raise ValueError(f"{who}: engage() returned no Measurement of at least 10 samples")
+        if not isinstance(m, Measurement):
+            raise BenchError(f"{who}: engage() returned no Measurement")
+        try:
+            arrays = {f.name: np.asarray(getattr(m, f.name), dtype=float)
+                      for f in dataclasses.fields(m)}
+        except (TypeError, ValueError):
+            raise BenchError(f"{who}: the measurement's channels must be arrays of numbers"
+                             ) from None
+        self._check_grid(arrays["t"], np.asarray(command).size * float(command_sample_time),
+                         str(who))
+        e = dataclasses.replace(e, measurement=dataclasses.replace(m, **arrays))
         if self._meta.get("temperature_c") is None:
             temp = np.asarray(m.temperature_c, dtype=float)
             temp = temp[np.isfinite(temp)]
@@ -315,6 +344,50 @@ class UserBench:
                 self._meta["temperature_c"] = round(float(temp.mean()), 2)
                 self._meta["temperature_source"] = "measured"
         return e
+
+    def _check_grid(self, t: np.ndarray, duration_s: float, who: str) -> None:
+        """BenchError where the time stamps ``t`` are not the protocol's grid."""
+        ts = float(self.sample_time)
+        want = int(round(duration_s / ts))
+        if t.ndim != 1 or t.size < 10:
+            raise BenchError(f"{who}: engage() returned a record of {t.size} samples; "
+                             f"the protocol asks for {want}")
+        if abs(t.size - want) > 1:
+            raise BenchError(f"{who}: engage() returned {t.size} samples for a "
+                             f"{duration_s:g} s command; the protocol asks for {want} "
+                             f"(len(command) x command_sample_time / sample_time)")
+        step = np.diff(t)
+        if not (np.all(np.isfinite(t)) and abs(float(t[0])) <= 0.5 * ts
+                and np.all(np.abs(step - ts) <= 0.01 * ts)):
+            raise BenchError(f"{who}: the record's time stamps run {float(t[0]):g} .. "
+                             f"{float(t[-1]):g} s; the protocol asks for k x sample_time "
+                             f"= k x {ts:g} s from 0 (seconds)")
+
+    def get_state(self) -> dict | None:
+        """The bench's ``get_state()`` checked to be JSON data, or None (with a warning, once)
+        where it has none, raises or returns something else: the campaign then goes on, but
+        a resume cannot restore the bench exactly."""
+        get = getattr(self._bench, "get_state", None)
+        if not callable(get):
+            return None
+        who = self._meta.get("bench_spec", "the bench")
+        try:
+            state = get()
+            json.dumps(state, allow_nan=False)
+        except Exception as exc:  # noqa: BLE001 - the user's code
+            if not getattr(self, "_state_warned", False):
+                log.warning("%s: get_state() failed (%s: %s); the checkpoint holds no bench "
+                            "state, so a resumed campaign starts the bench afresh", who,
+                            type(exc).__name__, _one_line(exc))
+                self._state_warned = True
+            return None
+        if state is not None and not isinstance(state, dict):
+            if not getattr(self, "_state_warned", False):
+                log.warning("%s: get_state() returned a %s, not a dict; the checkpoint holds "
+                            "no bench state", who, type(state).__name__)
+                self._state_warned = True
+            return None
+        return state
 
 
 def user_bench(spec: str, kwargs: dict[str, Any] | None = None
@@ -401,13 +474,26 @@ def new_user_campaign(spec: str, kwargs: dict[str, Any] | None = None, *, iterat
     return bench, CampaignState(controller=controller, iterations=iterations, meta=meta)
 
 
+def check_sample_time(bench: Bench, controller, who: str) -> None:
+    """``ValueError`` naming ``who`` where the controller's model sample time is not a whole
+    number of the bench's samples (the models average the sensor samples of each command
+    sample): refused before the first engagement, not after it."""
+    ts, tm = float(bench.sample_time), float(controller.sample_time_s)
+    factor = int(round(tm / ts))
+    if factor < 1 or abs(factor * ts - tm) > 1e-9:
+        raise ValueError(f"{who}: the bench samples every {ts:g} s, and the controller's "
+                         f"command and models run every {tm:g} s, which must be a whole "
+                         f"number of the bench's samples (1 ms, 2 ms, 5 ms, 10 ms ...)")
+
+
 def apply_command_range(bench: Bench, controller, who: str) -> None:
     """Give the controller the bench's declared ``command_range`` for its command kind (if
     any: :func:`plant.interface.declared_command_range`, a ``(low, high)`` pair or a dict
     per kind); ``ValueError`` naming ``who`` where the declaration is malformed or the
     controller's configuration leaves it."""
+    inner = bench._bench if isinstance(bench, UserBench) else bench
     try:
-        rng = declared_command_range(bench, controller.config.command_kind)
+        rng = declared_command_range(inner, controller.config.command_kind)
     except ValueError as exc:
         raise ValueError(f"{who}: {exc}") from None
     if rng is None:

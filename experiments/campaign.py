@@ -243,12 +243,14 @@ def _check_command_range(bench: Bench, state: CampaignState) -> None:
     one alike: the range is the bench's, not the checkpoint's); ``ValueError`` before any
     engagement where the configuration leaves it (:func:`plant.interface.declared_command_range`,
     :meth:`ilc.LearningController.set_command_range`). A bench that declares none keeps
-    the configured bounds."""
-    from experiments.benches import apply_command_range
+    the configured bounds. A bench whose sample time does not divide the controller's is
+    refused there too (:func:`experiments.benches.check_sample_time`)."""
+    from experiments.benches import apply_command_range, check_sample_time
 
     m = state.meta
     who = m.get("bench_spec") or ("the simulated bench" if m.get("bench") == "simulated"
                                   else "the bench")
+    check_sample_time(bench, state.controller, str(who))
     apply_command_range(bench, state.controller, str(who))
 
 
@@ -363,7 +365,8 @@ def load_checkpoint(out: Path) -> CampaignState:
 
     Beyond the checkpoint's own checks (:func:`experiments.checkpoint.load`: checksums,
     schema, types of the top level), the state is read once by what the result files are
-    made of (the validation, the summary, the models document), so that a crafted
+    made of (the validation, the summary, the models document, the printed summary), so
+    that a crafted
     checkpoint is refused here, with its folder named, and not half-way through a resumed
     campaign."""
     from experiments import checkpoint
@@ -374,6 +377,7 @@ def load_checkpoint(out: Path) -> CampaignState:
         v = validation_of(state)
         summary(state, v)
         models_document(state, v)
+        format_summary(state, out)
     except _CRAFTED as exc:
         raise ValueError(f"{out}: unusable checkpoint ({type(exc).__name__}: {exc})") from None
     return state

@@ -305,6 +305,14 @@ def load(out: Path) -> CampaignState:
             else math.nan, models=[dict(r) for r in body.get("models", [])], _blocks=blocks)
     except (KeyError, TypeError, ValueError, AttributeError, IndexError, OverflowError) as exc:
         raise ValueError(f"{path}: unusable checkpoint ({exc})") from None
+    expected_rows = state.done + int(state.feedforward_done)
+    if not (state.iterations >= 1 and 0 <= state.done <= state.iterations
+            and (state.feedforward_done or state.done == 0)
+            and len(state.rows) == expected_rows):
+        raise ValueError(f"{path}: unusable checkpoint ({state.done} of {state.iterations} "
+                         f"iterations done, feed-forward "
+                         f"{'done' if state.feedforward_done else 'not done'}, and "
+                         f"{len(state.rows)} engagement rows: these do not agree)")
     return state
 
 

@@ -294,7 +294,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 EXIT_FAILED, EXIT_USAGE = 1, 2
 """Exit statuses of ``clutch-ilc``: 0 done; 1 some sweep conditions failed (in ``sweep.csv``)
-or the system refused a file operation during a run (one line, e.g. a full disk); 2 a user
+or the system refused a file operation during a run (one line, e.g. a full disk), or a
+user's bench failed in an engagement (one line naming it, and how to resume); 2 a user
 mistake, before anything runs (one line naming the value: ``ValueError``); 3 a campaign in
 which every optimised engagement fell back (``summary.json``: ``all_fell_back``); 130
 interrupted (a campaign continues with ``--resume DIR``)."""
@@ -303,6 +304,18 @@ interrupted (a campaign continues with ``--resume DIR``)."""
 def _one_line(exc: BaseException) -> str:
     """The message of ``exc`` on one line (whitespace runs, newlines included, as one space)."""
     return " ".join(str(exc).split()) or type(exc).__name__
+
+
+def _resume_hint(args: argparse.Namespace) -> str:
+    """`` (continue with --resume DIR)`` where a campaign's folder holds a checkpoint, else
+    ``""``."""
+    from experiments.checkpoint import JSON_NAME
+
+    folder = getattr(args, "resume", None) or getattr(args, "out", None)
+    if args.command != "campaign" or folder is None or not (Path(folder) / JSON_NAME).exists():
+        return ""
+    bench = f" --bench {args.bench}" if getattr(args, "bench", None) else ""
+    return f" (continue with --resume {folder}{bench})"
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -338,6 +351,13 @@ def main(argv: list[str] | None = None) -> int:
             from benchmarks.run import run_bench
             return run_bench(args)
     except ValueError as exc:
+        from experiments.benches import BenchError
+
+        if isinstance(exc, BenchError):  # the bench failed mid-campaign: how to go on
+            if args.verbose:
+                log.debug("bench failure", exc_info=True)
+            print(f"clutch-ilc: error: {_one_line(exc)}{_resume_hint(args)}", file=sys.stderr)
+            return EXIT_FAILED
         if args.verbose:
             log.debug("bad input", exc_info=True)
         print(f"clutch-ilc: error: {_one_line(exc)}", file=sys.stderr)
@@ -349,12 +369,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"clutch-ilc: error: {where}{exc.strerror or _one_line(exc)}", file=sys.stderr)
         return EXIT_FAILED
     except KeyboardInterrupt:
-        from experiments.checkpoint import JSON_NAME
-
-        folder = getattr(args, "resume", None) or getattr(args, "out", None)
-        hint = (f" (continue with --resume {folder})" if args.command == "campaign"
-                and folder is not None and (Path(folder) / JSON_NAME).exists() else "")
-        print(f"clutch-ilc: interrupted{hint}", file=sys.stderr)
+        print(f"clutch-ilc: interrupted{_resume_hint(args)}", file=sys.stderr)
         return 130
     parser.error(f"unknown command {args.command!r}")
     return EXIT_USAGE

@@ -41,7 +41,8 @@ Tests, in this order (each sees the repairs of the ones before):
    only against the previous record and where they change by ``frozen_speed_range_rad_s``,
    since a wheel at constant speed repeats its readings). Refused.
 7. ``offset``: the pressure (current) at rest, before the valve can have moved (the
-   samples of the first ``offset_rest_s``, and while the command is still 0), away from 0.
+   samples taken before the first non-zero command acts; without a command, the first
+   ``offset_rest_s``), away from 0.
    Repaired by subtracting up to ``offset_repair_max_*``, refused above. Why repair: a
    zero shift of the transducer or of the current feedback is constant over an engagement,
    so subtracting it restores the signal to the estimate's noise (under a pressure loop
@@ -49,6 +50,12 @@ Tests, in this order (each sees the repairs of the ones before):
    reading), and a drifted sensor then does not stop all learning. A large one is a broken
    transducer or a clutch not vented: refused. A negative pressure offset is hidden by the
    sensor's clip at 0, and an offset that appears in mid-engagement is not seen.
+
+8. ``scale``: a speed that no clutch gives, where a unit or a sign is wrong: the output
+   (hub) speed above the input (drum) speed by more than ``overspeed_max_fraction`` (a
+   clutch can only drag its hub up to the drum's speed; rpm read as rad/s is 9.5 times
+   it), or a speed below ``-dropout_far_rad_s`` (a reversed sensor), for longer than
+   ``scale_max_s``. Refused.
 
 Temperature is checked for NaN and spikes only; time stamps must be valid (ValueError).
 
@@ -167,12 +174,20 @@ class PlausibilityLimits:
     """Speed equal to the previous record for this many samples over this range: frozen."""
     # offsets: clean rest samples read at most 0.084 bar and 0.003 A
     offset_rest_s: float = 0.002
-    """Rest window of the pressure: the valve cannot raise it within 2 ms, s."""
+    """Rest window of the pressure where the command is not known, s. With the command
+    the window is the samples taken before its first non-zero sample acts (sample k is
+    taken before command sample k acts): an orifice-fed piston raises the line by 0.4
+    bar within the first millisecond of a fill."""
     offset_max_bar: float = 0.25
     offset_repair_max_bar: float = 1.5
     offset_max_a: float = 0.02
     offset_repair_max_a: float = 0.1
     """Offset flagged above ``*_max_*``, repaired up to ``*_repair_max_*``, else refused."""
+    # scale: a compliant hub swings past the drum by a few per cent for a few ms at lock-up
+    overspeed_max_fraction: float = 0.25
+    """The output above the input speed by more than this fraction of it: implausible."""
+    scale_max_s: float = 0.05
+    """... for longer than this (in one run), s; a negative speed too."""
 
 
 @dataclass(frozen=True)
@@ -184,8 +199,8 @@ class Finding:
     channel : str
         Measurement field, e.g. ``"pressure_bar"``.
     kind : str
-        ``nan``, ``dropout``, ``startup``, ``spike``, ``rate``, ``stuck``, ``frozen`` or
-        ``offset``.
+        ``nan``, ``dropout``, ``startup``, ``spike``, ``rate``, ``stuck``, ``frozen``,
+        ``offset`` or ``scale``.
     start, stop : int
         Sample range ``[start, stop)``.
     action : str
@@ -616,15 +631,16 @@ class _Checker:
     # -- 7 -----------------------------------------------------------------------------------
     def offsets(self) -> None:
         lim = self.lim
-        rest_cmd = 0
-        if self.u is not None:
+        if self.u is not None:  # samples 0..k0 are taken before command sample k0 acts
             nz = np.flatnonzero(self.u != 0)
-            rest_cmd = int(nz[0]) if nz.size else self.n - 1
-        for ch, rest_s, flag, fix_max, unit in (
-                ("pressure_bar", lim.offset_rest_s, lim.offset_max_bar,
-                 lim.offset_repair_max_bar, "bar"),
-                ("current_a", 0.0, lim.offset_max_a, lim.offset_repair_max_a, "A")):
-            b = max(int(math.floor(rest_s / self.ts + 1e-9)), rest_cmd) + 1
+            rest = {"pressure_bar": int(nz[0]) if nz.size else self.n - 1}
+        else:
+            rest = {"pressure_bar": int(math.floor(lim.offset_rest_s / self.ts + 1e-9))}
+        rest["current_a"] = rest["pressure_bar"] if self.u is not None else 0
+        for ch, flag, fix_max, unit in (
+                ("pressure_bar", lim.offset_max_bar, lim.offset_repair_max_bar, "bar"),
+                ("current_a", lim.offset_max_a, lim.offset_repair_max_a, "A")):
+            b = rest[ch] + 1
             est = float(np.median(self.x[ch][:b]))
             if abs(est) <= flag:
                 continue
@@ -636,8 +652,32 @@ class _Checker:
                 self.add(ch, "offset", 0, self.n, "refused", f"reads {est:+.3f} {unit} at "
                          f"rest (first {b} samples), more than {fix_max:g} {unit}")
 
+    # -- 8 -----------------------------------------------------------------------------------
+    def scale(self) -> None:
+        lim = self.lim
+        w_in, w_out = self.x["speed_in_rad_s"], self.x["speed_out_rad_s"]
+        longest = self.s(lim.scale_max_s)
+        over = (w_in >= lim.dropout_far_rad_s) & (
+            w_out > (1.0 + lim.overspeed_max_fraction) * w_in)
+        for a, b in _runs(over):
+            if b - a > longest:
+                ratio = float(np.max(w_out[a:b] / w_in[a:b]))
+                self.add("speed_out_rad_s", "scale", a, b, "refused",
+                         f"up to {ratio:.3g} times the input speed for {b - a} samples: a "
+                         "clutch cannot drive its hub faster than its drum (a unit or "
+                         "scaling error, rpm for rad/s?)")
+                break
+        for ch in SPEEDS:
+            neg = self.x[ch] < -lim.dropout_far_rad_s
+            for a, b in _runs(neg):
+                if b - a > longest:
+                    self.add(ch, "scale", a, b, "refused",
+                             f"reads down to {float(np.min(self.x[ch][a:b])):.3g} rad/s for "
+                             f"{b - a} samples: a reversed sensor or sign?")
+                    break
 
-def _validate(m: Measurement) -> None:
+
+def _validate(m: Measurement) -> dict[str, np.ndarray]:
     if not isinstance(m, Measurement):
         raise ValueError(f"expected a plant.interface.Measurement, got {type(m).__name__}")
     try:
@@ -658,6 +698,7 @@ def _validate(m: Measurement) -> None:
         dt = np.diff(t)
         if np.any(dt <= 0) or np.ptp(dt) > 0.05 * float(np.median(dt)):
             raise ValueError("measurement time stamps must increase with a uniform step")
+    return arrays
 
 
 def _command_on_grid(command, command_sample_time_s, n: int, ts: float) -> np.ndarray | None:
@@ -711,8 +752,11 @@ def check_measurement(m: Measurement, *, command: np.ndarray | None = None,
         For a measurement that is not one (channels of different lengths, fewer than
         ``limits.min_samples`` samples, bad time stamps) or a bad command.
     """
-    _validate(m)
-    n = np.asarray(m.t).size
+    arrays = _validate(m)
+    if not all(type(getattr(m, k)) is np.ndarray and getattr(m, k).dtype == np.float64
+               for k in arrays):
+        m = replace(m, **arrays)  # lists or integer arrays: float arrays from here on
+    n = m.t.size
     if n < limits.min_samples:
         raise ValueError(f"measurement has {n} samples; at least {limits.min_samples} needed")
     if command_kind not in COMMAND_KINDS:
@@ -735,6 +779,7 @@ def check_measurement(m: Measurement, *, command: np.ndarray | None = None,
     c.stuck_current()
     c.frozen()
     c.offsets()
+    c.scale()
     findings = tuple(c.findings)
     if any(f.action == "refused" for f in findings):
         return PlausibilityReport(m, findings, "refused")

@@ -107,11 +107,18 @@ def retime_period_speed(t_s: np.ndarray, speed_rad_s: np.ndarray) -> np.ndarray:
 
 
 def condition_measurement(m: Measurement) -> Measurement:
-    """The measurement with its period-timed speed channels re-timed (others unchanged)."""
+    """The measurement with its period-timed speed channels re-timed (others unchanged).
+
+    A channel is period-timed where it holds its readings (:func:`is_period_timed`) over
+    the whole record or below half the input's median speed: at speed a fine wheel, or
+    any wheel sampled every 2 ms, gives a new reading nearly every sample, and only the
+    slow part of the record shows what the sensor is.
+    """
     changes = {}
+    low = 0.5 * float(np.median(np.abs(np.asarray(m.speed_in_rad_s, dtype=float))))
     for name in ("speed_in_rad_s", "speed_out_rad_s"):
         w = getattr(m, name)
-        if is_period_timed(w):
+        if is_period_timed(w) or is_period_timed(w, low):
             changes[name] = retime_period_speed(m.t, w)
     return dataclasses.replace(m, **changes) if changes else m
 

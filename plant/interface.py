@@ -53,6 +53,7 @@ What a bench must provide
 
 from __future__ import annotations
 
+import inspect
 from dataclasses import dataclass, field
 from typing import Protocol, runtime_checkable
 
@@ -230,6 +231,13 @@ class PressureLoop(Protocol):
         ...
 
 
+def _defines(obj: object, name: str) -> bool:
+    """Whether ``obj`` itself or its class defines ``name`` (without running a property):
+    an AttributeError raised inside a property is the property's failure, not its absence."""
+    return (name in getattr(obj, "__dict__", {})
+            or inspect.getattr_static(type(obj), name, None) is not None)
+
+
 def declared_command_range(bench: object, kind: str) -> tuple[float, float] | None:
     """The range a bench declares for commands of ``kind`` (module notes), or None.
 
@@ -249,11 +257,20 @@ def declared_command_range(bench: object, kind: str) -> tuple[float, float] | No
     ------
     ValueError
         Where the declaration is malformed: not a dict of kinds or a ``(low, high)`` pair,
-        an unknown kind, bounds that are not finite numbers with ``low < high``.
+        an unknown kind, bounds that are not finite numbers with ``low < high``; or where
+        reading it raised (a property of the bench failed).
     """
     if kind not in COMMAND_KINDS:
         raise ValueError(f"kind must be one of {', '.join(COMMAND_KINDS)}, got {kind!r}")
-    rng = getattr(bench, "command_range", None)
+    try:
+        rng = bench.command_range  # type: ignore[attr-defined]
+    except AttributeError as exc:
+        if not _defines(bench, "command_range"):
+            return None
+        raise ValueError(f"reading command_range raised AttributeError: {exc}") from None
+    except Exception as exc:  # noqa: BLE001 - a property of the bench's own code
+        raise ValueError(f"reading command_range raised {type(exc).__name__}: "
+                         f"{' '.join(str(exc).split())}") from None
     if rng is None:
         return None
     if isinstance(rng, dict):

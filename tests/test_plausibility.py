@@ -286,6 +286,47 @@ def test_bad_arguments_raise():
     assert check_measurement(m, limits=PlausibilityLimits()).verdict == "ok"
 
 
+# --- what a user's bench may send ---------------------------------------------------------
+def test_lists_and_integer_arrays_are_measurements_too():
+    clean = _bench(BenchConfig(), "pressure").engage(LP_LIKE["pressure"], TS, kind="pressure")
+    m = clean.measurement
+    as_lists = dataclasses.replace(m, **{f.name: getattr(m, f.name).tolist()
+                                         for f in dataclasses.fields(m)})
+    report = check_measurement(as_lists, command=clean.command, command_sample_time_s=TS)
+    assert report.verdict == _check(clean).verdict
+    assert isinstance(report.measurement.pressure_bar, np.ndarray)
+    np.testing.assert_array_equal(report.measurement.pressure_bar, m.pressure_bar)
+
+
+def test_a_fast_fill_is_not_an_offset():
+    # an orifice-fed piston raises the line within a millisecond of the fill command: only
+    # the sample taken before the command acts is at rest (the window used to be 3 samples)
+    n = 200
+    p = np.zeros(n)
+    p[1:] = np.minimum(0.4 * np.arange(1, n), 6.0)
+    m = _measurement(n, pressure_bar=p)
+    report = check_measurement(m, command=np.full(20, 12.0), command_sample_time_s=0.01)
+    assert report.verdict == "ok", report.summary()
+    shifted = dataclasses.replace(m, pressure_bar=p + 0.5)
+    report = check_measurement(shifted, command=np.full(20, 12.0), command_sample_time_s=0.01)
+    assert [f.kind for f in report.findings] == ["offset"]
+    np.testing.assert_allclose(report.measurement.pressure_bar, p)
+
+
+@pytest.mark.parametrize(("channel", "factor"), [("speed_out_rad_s", 60.0 / (2.0 * np.pi)),
+                                                 ("speed_out_rad_s", -1.0),
+                                                 ("speed_in_rad_s", -1.0)])
+def test_a_speed_in_the_wrong_unit_or_sign_is_refused(channel, factor):
+    clean = _bench(BenchConfig(), "pressure").engage(LP_LIKE["pressure"], TS, kind="pressure")
+    m = clean.measurement
+    wrong = dataclasses.replace(m, **{channel: getattr(m, channel) * factor})
+    report = check_measurement(wrong, command=clean.command, command_sample_time_s=TS)
+    assert report.refused
+    assert [(f.channel, f.kind) for f in report.findings if f.kind == "scale"] == [
+        (channel, "scale")], report.summary()
+    assert ("rpm" in report.summary()) == (factor > 0)
+
+
 # --- the replay search's candidate lags ------------------------------------------------------
 def _replay_by_every_lag(x: np.ndarray, need: int, min_lag: int, min_distinct: int):
     """The replay search as specified: every lag, every run of equal samples."""

@@ -219,6 +219,15 @@ BAD: list = [
     pytest.param(["campaign", "--resume", "{d}/bad_index"], ["unusable checkpoint",
                                                              "outside the packed"],
                  id="resume-crafted-trace-index"),
+    pytest.param(["campaign", "--resume", "{d}/done_negative"], ["unusable checkpoint",
+                                                                 "-1 of 1 iterations done"],
+                 id="resume-crafted-done-negative"),
+    pytest.param(["campaign", "--resume", "{d}/done_beyond"], ["unusable checkpoint",
+                                                               "7 of 1 iterations done"],
+                 id="resume-crafted-done-beyond"),
+    pytest.param(["campaign", "--resume", "{d}/row_text"], ["unusable checkpoint",
+                                                            "TypeError"],
+                 id="resume-crafted-row-value"),
     pytest.param(["campaign", "--resume", "{d}/foreign"],
                  ["not a clutch-ilc campaign checkpoint"], id="resume-foreign-json"),
     pytest.param(["campaign", "--resume", "{d}/not_json"], ["cannot read", "checkpoint.json"],
@@ -477,7 +486,7 @@ def make_table(d: Path, done: Path) -> Path:
     (d / "pickled").mkdir()
     (d / "pickled" / "checkpoint.pkl").write_bytes(_payload_pickle(d / "PWNED_pickle"))
     for name in ("tampered", "tampered_npz", "no_npz", "schema9", "bad_index", "foreign",
-                 "not_json", "os_system"):
+                 "not_json", "os_system", "done_negative", "done_beyond", "row_text"):
         shutil.copytree(done, d / name)
     text = (d / "tampered" / "checkpoint.json").read_text()
     (d / "tampered" / "checkpoint.json").write_text(text.replace('"done":1', '"done":0', 1))
@@ -489,6 +498,9 @@ def make_table(d: Path, done: Path) -> Path:
     _rewrite(d / "schema9", lambda b: b.update(schema=9))
     _rewrite(d / "bad_index", lambda b: b["traces"][-1]["index"][-1].__setitem__(3, 10**9))
     _rewrite(d / "foreign", lambda b: b.update(kind="something else"))
+    _rewrite(d / "done_negative", lambda b: b.update(done=-1))
+    _rewrite(d / "done_beyond", lambda b: b.update(done=7))
+    _rewrite(d / "row_text", lambda b: b["rows"][0].update(gamma="abc"))
     (d / "not_json" / "checkpoint.json").write_bytes(b"\x80\x81 not json")
     _rewrite(d / "os_system", lambda b: b["meta"].update(
         bench="user", bench_spec="os:system", bench_module="os", bench_factory="system",

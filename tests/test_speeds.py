@@ -87,3 +87,29 @@ def test_tooth_wheels_of_the_simulator_are_re_timed():
     err_new_s = np.median(np.abs(c.speed_out_rad_s[slipping] - true_hub[slipping]))
     assert slipping.sum() > 100 and err_new_s < 0.5 * err_raw_s
     np.testing.assert_array_equal(c.pressure_bar, m.pressure_bar)
+
+
+def test_a_fine_wheel_or_a_2_ms_logger_is_re_timed_by_its_slow_samples():
+    """The same 120-tooth record as above through condition_measurement, and a 60-tooth
+    record logged every 2 ms (every other sample of the simulator's): neither looks
+    period-timed over the whole record, both are re-timed."""
+    t = np.arange(0.0, 1.5, 1e-3)
+    speed = np.where(t > 0.1, np.minimum(80.0 * (t - 0.1), 50.0), 0.0)
+    held = period_sensor(t, np.cumsum(speed) * 1e-3, teeth=120)
+    n = t.size
+    m = Measurement(t=t, current_a=np.zeros(n), pressure_bar=np.zeros(n),
+                    speed_in_rad_s=np.full(n, 50.0), speed_out_rad_s=held,
+                    temperature_c=np.full(n, 40.0))
+    assert not is_period_timed(held)
+    c = condition_measurement(m)
+    assert c.speed_out_rad_s is not held
+    slipping = (t > 0.2) & (t < 0.6)
+    assert (np.median(np.abs(c.speed_out_rad_s[slipping] - speed[slipping]))
+            < 0.5 * np.median(np.abs(held[slipping] - speed[slipping])))
+    e = make_bench(seed=1, speed_sensor="tooth_wheel").engage(np.full(150, 0.7), 0.01,
+                                                               kind="current")
+    m2 = Measurement(**{f: getattr(e.measurement, f)[::2] for f in (
+        "t", "current_a", "pressure_bar", "speed_in_rad_s", "speed_out_rad_s",
+        "temperature_c")})
+    assert not is_period_timed(m2.speed_out_rad_s)
+    assert condition_measurement(m2).speed_out_rad_s is not m2.speed_out_rad_s

@@ -83,6 +83,54 @@ FACTORIES = textwrap.dedent('''
 
 
     not_callable = 3
+
+
+    class _Faulty:
+        """The example bench with one fault, chosen by ``mode``, from engagement ``at`` on."""
+
+        def __init__(self, mode, at=0, sample_time=None, **kwargs):
+            self._b = make_bench(**kwargs)
+            self.mode, self.at, self.calls = mode, at, 0
+            self.sample_time = self._b.sample_time if sample_time is None else sample_time
+            self.commands = []
+
+        def get_state(self):
+            if self.mode == "state_raises":
+                raise RuntimeError("EEPROM read failed")
+            if self.mode == "state_array":
+                return {"x": self.commands[-1] if self.commands else 0.0}
+            return None
+
+        @property
+        def command_range(self):
+            if self.mode == "range_raises":
+                raise RuntimeError("range EEPROM not readable")
+            if self.mode == "range_bug":
+                return self._no_such_attribute
+            return None
+
+        def engage(self, command, command_sample_time, *, kind):
+            self.calls += 1
+            self.commands.append(command)
+            if self.mode == "raises" and self.calls > self.at:
+                raise RuntimeError("hardware tripped:\\nover-temperature")
+            e = self._b.engage(command, command_sample_time, kind=kind)
+            m = e.measurement
+            if self.mode == "lists":
+                m = dataclasses.replace(m, **{f.name: getattr(m, f.name).tolist()
+                                              for f in dataclasses.fields(m)})
+            elif self.mode == "half":
+                m = dataclasses.replace(m, **{f.name: getattr(m, f.name)[:m.t.size // 2]
+                                              for f in dataclasses.fields(m)})
+            elif self.mode == "ms":
+                m = dataclasses.replace(m, t=m.t * 1000.0)
+            elif self.mode == "late":
+                m = dataclasses.replace(m, t=m.t + 5.0)
+            return dataclasses.replace(e, measurement=m)
+
+
+    def faulty(**kwargs):
+        return _Faulty(**kwargs)
 ''')
 
 RESULT_FILES = ("iterations.csv", "summary.json", "traces.npz", "checkpoint.json",
@@ -235,6 +283,71 @@ def test_bad_bench_inputs_exit_2_with_one_line(args, needle, factories, tmp_path
     assert code == 2, err
     assert len(err.strip().splitlines()) == 1, err
     assert needle in err, err
+
+
+@pytest.mark.parametrize(("mode", "needle"), [
+    ("range_raises", "reading command_range raised RuntimeError: range EEPROM not readable"),
+    ("range_bug", "reading command_range raised AttributeError"),
+])
+def test_a_failing_command_range_is_one_line_before_any_engagement(mode, needle, factories,
+                                                                   tmp_path, capsys):
+    code = main(["campaign", "--bench", f"{factories}:faulty", "--bench-arg", f"mode={mode}",
+                 "--iterations", "1", "--out", str(tmp_path / "c"), "--quiet"])
+    err = capsys.readouterr().err
+    assert code == 2 and len(err.strip().splitlines()) == 1 and needle in err, err
+    assert not (tmp_path / "c" / "checkpoint.json").exists()
+
+
+def test_a_bench_sample_time_off_the_model_grid_is_refused_first(factories, tmp_path, capsys):
+    code = main(["campaign", "--bench", f"{factories}:faulty", "--bench-arg", "mode=none",
+                 "--bench-arg", "sample_time=0.003", "--iterations", "1", "--out",
+                 str(tmp_path / "c"), "--quiet"])
+    err = capsys.readouterr().err
+    assert code == 2 and "every 0.003 s" in err and "every 0.01 s" in err, err
+    assert not (tmp_path / "c" / "checkpoint.json").exists()
+
+
+@pytest.mark.parametrize(("mode", "at", "needle", "kept"), [
+    ("raises", 0, "engage() raised RuntimeError: hardware tripped: over-temperature", 0),
+    ("raises", 2, "engage() raised RuntimeError: hardware tripped: over-temperature", 2),
+    ("half", 0, "the protocol asks for", 0),
+    ("ms", 0, "time stamps run 0 .. 1549 s", 0),
+    ("late", 0, "time stamps run 5 ..", 0),
+])
+def test_a_bench_failing_mid_campaign_is_one_line_and_resumable(mode, at, needle, kept,
+                                                                 factories, tmp_path, capsys):
+    """Exit 1, one line naming the bench and its error, nothing learnt from the bad record,
+    and the engagements before it kept in the checkpoint with the command to resume."""
+    out = tmp_path / "c"
+    spec = f"{factories}:faulty"
+    code = main(["campaign", "--bench", spec, "--bench-arg", f"mode={mode}", "--bench-arg",
+                 f"at={at}", "--iterations", "3", "--out", str(out), "--quiet", "--no-plots"])
+    err = capsys.readouterr().err
+    assert code == 1, err
+    assert len(err.strip().splitlines()) == 1 and "Traceback" not in err, err
+    assert needle in err and spec in err, err
+    if kept:
+        assert f"continue with --resume {out} --bench {spec}" in err, err
+        rows = json.loads((out / "checkpoint.json").read_text())["checkpoint"]["rows"]
+        assert len(rows) == kept
+    else:
+        assert "--resume" not in err
+
+
+def test_list_channels_and_a_failing_get_state_still_run(factories, tmp_path, caplog):
+    from experiments.benches import new_user_campaign
+    from experiments.campaign import run_campaign
+
+    ref, state = new_user_campaign(f"{factories}:faulty", {"mode": "none"}, iterations=2)
+    want = [r["max_abs_jerk_measured"] for r in run_campaign(ref, state=state, plots=False).rows]
+    for mode in ("lists", "state_raises", "state_array"):
+        bench, state = new_user_campaign(f"{factories}:faulty", {"mode": mode}, iterations=2)
+        with caplog.at_level(logging.WARNING, logger="clutch_ilc"):
+            caplog.clear()
+            state = run_campaign(bench, state=state, out=tmp_path / mode, plots=False)
+        assert [r["max_abs_jerk_measured"] for r in state.rows] == want, mode
+        assert state.bench_state is None
+        assert (caplog.text.count("get_state() failed") == (mode != "lists")), caplog.text
 
 
 @pytest.mark.parametrize(("arg", "needle"), [
