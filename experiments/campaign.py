@@ -137,6 +137,8 @@ def _row(i: int, plan: Plan, e: Engagement, report, jerk_limit: float) -> dict:
     duration = e.measurement.t[-1] + e.measurement.sample_time_s
     solve = plan.result.solve_time_s if plan.result is not None else 0.0
     truth = _truth_columns(e)
+    if report.measurement_refused:  # the sensors' record is not a figure
+        truth.update(dict.fromkeys(MEASURED_COLUMNS, math.nan))
     budget = {k: truth.pop(k) for k in (*TIME_BUDGET_COLUMNS, *MEASURED_COLUMNS)}
     return {
         "iteration": i, "engagement_time_s": truth.pop("engagement_time_s"),

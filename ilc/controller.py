@@ -78,7 +78,9 @@ class LearnReport:
     """What the high level measured and changed after one engagement.
 
     Times in s, pressures in bar, fits in % (NRMSE of the prediction on this engagement,
-    before the update); ``model_updates`` says per model what happened.
+    before the update); ``model_updates`` says per model what happened;
+    ``measurement_refused`` is True where the sensor plausibility layer refused the record
+    (nothing was learnt from it, and no figure should be taken from it).
     """
 
     t_start_s: float
@@ -93,6 +95,7 @@ class LearnReport:
     slip_fit_pct: float
     estimation_time_s: float
     model_updates: dict[str, str]
+    measurement_refused: bool = False
 
 
 def model_data(measurement: Measurement, command: np.ndarray, sample_time_s: float
@@ -538,7 +541,7 @@ class LearningController:
                         check.summary())
             self.refused_measurements += 1
             return self._report(plan, math.nan, math.nan, (math.nan, math.nan), 0.0,
-                                {"all": check.summary()})
+                                {"all": check.summary()}, refused=True)
         if check.verdict == "repaired":
             log.info("measurement repaired: %s", check.summary())
         measurement = condition_measurement(check.measurement)
@@ -755,12 +758,14 @@ class LearningController:
 
     def _report(self, plan: Plan, t_start: float, s1: float, fits: tuple[float, float],
                 est_time: float, updates: dict[str, str], *,
-                before: tuple[float, float] | None = None) -> LearnReport:
+                before: tuple[float, float] | None = None,
+                refused: bool = False) -> LearnReport:
         g0, p0 = before if before is not None else (self.gamma, self.p1_bar)
         return LearnReport(t_start_s=t_start, t_start_pred_s=plan.t_start_pred_s, s1=s1,
                            k1=plan.k1, gamma_before=g0, gamma=self.gamma, p1_before_bar=p0,
                            p1_bar=self.p1_bar, pressure_fit_pct=fits[0], slip_fit_pct=fits[1],
-                           estimation_time_s=est_time, model_updates=updates)
+                           estimation_time_s=est_time, model_updates=updates,
+                           measurement_refused=refused)
 
     # -- state ----------------------------------------------------------------------------
     def state_dict(self) -> dict:
