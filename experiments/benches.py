@@ -293,8 +293,9 @@ class UserBench:
 
     Each engagement must be an :class:`~plant.interface.Engagement` whose
     :class:`~plant.interface.Measurement` holds arrays of numbers on the protocol's grid:
-    ``round(len(command) x command_sample_time / sample_time)`` samples (one more or fewer
-    is accepted: a bench's rounding), time stamps from 0 in steps of ``sample_time``.
+    ``round(len(command) x command_sample_time / sample_time)`` samples (one fewer is
+    accepted: a bench's rounding; more, with a warning: the models use the command's
+    span), time stamps from 0 in steps of ``sample_time``.
     Anything else, and any exception of the bench's ``engage`` or ``get_state``, is a
     :class:`BenchError` naming the bench: a bench error is reported, not a stack trace from
     deep in the controller, and not learnt from. The measurement's channels are handed on
@@ -309,7 +310,8 @@ class UserBench:
         self.sample_time = bench.sample_time
 
     def __getattr__(self, name: str) -> Any:
-        if name.startswith("__") or name in ("_bench", "_meta", "_state_warned"):
+        if name.startswith("__") or name in ("_bench", "_meta", "_state_warned",
+                                             "_long_warned"):
             raise AttributeError(name)
         return getattr(self._bench, name)
 
@@ -352,10 +354,15 @@ class UserBench:
         if t.ndim != 1 or t.size < 10:
             raise BenchError(f"{who}: engage() returned a record of {t.size} samples; "
                              f"the protocol asks for {want}")
-        if abs(t.size - want) > 1:
+        if t.size < want - 1:
             raise BenchError(f"{who}: engage() returned {t.size} samples for a "
                              f"{duration_s:g} s command; the protocol asks for {want} "
                              f"(len(command) x command_sample_time / sample_time)")
+        if t.size > want + 1 and not getattr(self, "_long_warned", False):
+            log.warning("%s: engage() returns %d samples for a %g s command, the protocol "
+                        "asks for %d: the samples after the command are kept in the "
+                        "results but not learnt from", who, t.size, duration_s, want)
+            self._long_warned = True
         step = np.diff(t)
         if not (np.all(np.isfinite(t)) and abs(float(t[0])) <= 0.5 * ts
                 and np.all(np.abs(step - ts) <= 0.01 * ts)):

@@ -24,6 +24,8 @@ FACTORIES = textwrap.dedent('''
     """Tiny factories for the tests: the example bench, with and without truth, and bad ones."""
     import dataclasses
 
+    import numpy as np
+
     from experiments.examples.user_bench import make_bench
 
 
@@ -122,6 +124,13 @@ FACTORIES = textwrap.dedent('''
             elif self.mode == "half":
                 m = dataclasses.replace(m, **{f.name: getattr(m, f.name)[:m.t.size // 2]
                                               for f in dataclasses.fields(m)})
+            elif self.mode == "long":  # 50 ms more after the command
+                k = 50
+                dt = m.t[1] - m.t[0]
+                m = dataclasses.replace(m, **{f.name: np.concatenate(
+                    [getattr(m, f.name), getattr(m, f.name)[-1] + np.zeros(k)])
+                    for f in dataclasses.fields(m)})
+                m = dataclasses.replace(m, t=np.arange(m.t.size) * dt)
             elif self.mode == "ms":
                 m = dataclasses.replace(m, t=m.t * 1000.0)
             elif self.mode == "late":
@@ -340,14 +349,17 @@ def test_list_channels_and_a_failing_get_state_still_run(factories, tmp_path, ca
 
     ref, state = new_user_campaign(f"{factories}:faulty", {"mode": "none"}, iterations=2)
     want = [r["max_abs_jerk_measured"] for r in run_campaign(ref, state=state, plots=False).rows]
-    for mode in ("lists", "state_raises", "state_array"):
+    for mode in ("lists", "state_raises", "state_array", "long"):
         bench, state = new_user_campaign(f"{factories}:faulty", {"mode": mode}, iterations=2)
         with caplog.at_level(logging.WARNING, logger="clutch_ilc"):
             caplog.clear()
             state = run_campaign(bench, state=state, out=tmp_path / mode, plots=False)
-        assert [r["max_abs_jerk_measured"] for r in state.rows] == want, mode
+        if mode != "long":  # 50 ms of a standing record more: the same engagements
+            assert [r["max_abs_jerk_measured"] for r in state.rows] == want, mode
         assert state.bench_state is None
-        assert (caplog.text.count("get_state() failed") == (mode != "lists")), caplog.text
+        assert caplog.text.count("get_state() failed") == mode.startswith("state"), caplog.text
+        assert caplog.text.count("the protocol asks for") == (mode == "long"), caplog.text
+    assert [r["lp_status"] for r in state.rows] == ["feedforward", "optimal", "optimal"]
 
 
 @pytest.mark.parametrize(("arg", "needle"), [
