@@ -24,7 +24,8 @@ What a bench must provide
 * ``engage`` returns a record of ``round(len(command) * command_sample_time /
   sample_time)`` samples (at least one) on the bench's own grid ``t = k * sample_time``;
   sample k is taken before command sample ``floor(k * sample_time /
-  command_sample_time)`` acts.
+  command_sample_time)`` acts. (A clutch-ilc campaign refuses a shorter record or
+  other time stamps, and warns about a longer one.)
 * ``current_a`` is the measured coil current (the current driver's feedback) for both
   kinds; under ``kind="pressure"`` it is the current the inner pressure loop commanded,
   as the driver delivered it (lagging by its time constant) and measured.
