@@ -29,7 +29,7 @@ from typing import Any
 
 import numpy as np
 
-from experiments.results import _atomic_write
+from experiments.results import _atomic_write, load_arrays
 from ilc import LearningController
 from plant import BenchConfig
 
@@ -342,9 +342,8 @@ def _load_blocks(out: Path, path: Path, entries: Any
         if _sha256(blob) != e["sha256"]:
             raise ValueError(f"{f} fails its checksum: the file was changed or damaged")
         try:
-            with np.load(io.BytesIO(blob), allow_pickle=False) as z:
-                block = unpack_traces({k: z[k] for k in z.files}, e.get("index"))
-        except (OSError, ValueError, EOFError) as exc:
+            block = unpack_traces(load_arrays(blob), e.get("index"))
+        except ValueError as exc:
             raise ValueError(f"{path}: unusable checkpoint ({exc})") from None
         traces.update(block)
         blocks[e["group"]] = (tuple(block), tuple(block.values()), e)
@@ -371,8 +370,7 @@ def _load_npz(out: Path, body: dict, schema: int) -> dict[str, np.ndarray]:
             raise ValueError(f"cannot read {npz}: no such file")
         raise ValueError(f"{npz} fails its checksum: the file was changed or damaged")
     try:
-        with np.load(io.BytesIO(blob), allow_pickle=False) as z:
-            arrays = {k: z[k] for k in z.files}
+        arrays = load_arrays(blob)
         return arrays if schema == 1 else unpack_traces(arrays, body.get("traces_index"))
-    except (OSError, EOFError, ValueError) as exc:
+    except ValueError as exc:
         raise ValueError(f"{path}: unusable checkpoint ({exc})") from None

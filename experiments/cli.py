@@ -62,8 +62,9 @@ def _path(name: str, what: str = "folder"):
     return parse
 
 
-def _int(name: str, lo: int | None = None):
-    """An integer, at least ``lo`` if given; the error names the option and the value."""
+def _int(name: str, lo: int | None = None, hi: int | None = None, why: str = ""):
+    """An integer, at least ``lo`` and at most ``hi`` if given; the error names the option
+    and the value (and ``why`` there is an upper bound)."""
     need = {None: "an integer", 0: "an integer >= 0", 1: "a positive integer"}.get(
         lo, f"an integer >= {lo}")
 
@@ -74,6 +75,9 @@ def _int(name: str, lo: int | None = None):
             raise argparse.ArgumentTypeError(f"{name} must be {need}, got {text!r}") from None
         if lo is not None and v < lo:
             raise argparse.ArgumentTypeError(f"{name} must be {need}, got {text!r}")
+        if hi is not None and v > hi:
+            raise argparse.ArgumentTypeError(f"{name} must be at most {hi}, got {text!r}"
+                                             + (f" ({why})" if why else ""))
         return v
     return parse
 
@@ -174,7 +178,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--key", default=None,
                    help="array of a .npz --file to use, e.g. it12_command of a campaign's "
                         "traces.npz")
-    p.add_argument("--repeat", type=_int("--repeat", 1), default=1,
+    p.add_argument("--repeat", type=_int("--repeat", 1, 10_000), default=1,
                    help="engage the same command N times with fresh sensor noise and report "
                         "the spread of the engagement time (repeat.csv; default 1)")
     p.add_argument("--out", type=_path("--out"), required=True, help="output folder")
@@ -251,12 +255,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--iterations", type=_int("--iterations", 1), default=12,
                    help="optimized engagements per campaign (default 12)")
     p.add_argument("--out", type=_path("--out"), required=True, help="sweep folder")
-    p.add_argument("--workers", type=_int("--workers", 0), default=2,
+    p.add_argument("--workers", type=_int("--workers", 0, 1024, "processes on this machine"),
+                   default=2,
                    help="local worker processes (default 2; 0: in this process)")
     p.add_argument("--scheduler", default=None, metavar="ADDRESS",
                    help="Dask scheduler address (tcp://host:8786), or 'local' for a "
                         "LocalCluster of --workers processes (default: local process pool)")
-    p.add_argument("--variations", type=_int("--variations", 0), default=0,
+    p.add_argument("--variations", type=_int("--variations", 0, 100_000, "split a larger "
+                                                   "study into sweeps with --seed offsets"),
+                   default=0,
                    help="number of random plants at the nominal point (default 0)")
     p.add_argument("--seed", type=_int("--seed", 0), default=0,
                    help="campaign seed; random plant i is random_config(seed + i) (default 0)")
@@ -266,7 +273,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--baselines", action=argparse.BooleanOptionalAction, default=True,
                    help="run baselines (a)-(d) for the grid conditions and write report.md "
                         "(default on)")
-    p.add_argument("--yardstick-budget", type=_int("--yardstick-budget", 1),
+    p.add_argument("--yardstick-budget", type=_int("--yardstick-budget", 1, 100_000),
                    default=None, help="engagements per yardstick search (default 800)")
     p.add_argument("--cache", type=_path("--cache"), default=None, metavar="DIR",
                    help="keep what depends on the plants and the code only (valve tables, "
@@ -282,7 +289,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("bench", help="benchmarks: solver timing, simulator and estimator speed")
     p.add_argument("--out", type=_path("--out"), required=True, help="output folder (bench.json)")
-    p.add_argument("--repeats", type=_int("--repeats", 1), default=20,
+    p.add_argument("--repeats", type=_int("--repeats", 1, 10_000), default=20,
                    help="timed repetitions of each measurement (default 20; the campaign "
                         "benchmark at most 5)")
     p.add_argument("--quick", action="store_true", help="fewer repeats, for a smoke test")

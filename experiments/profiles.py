@@ -39,32 +39,31 @@ def load_profile(path: str | Path, key: str | None = None) -> np.ndarray:
     """Read a command from ``.npy``, an array ``key`` of ``.npz``, or a text/CSV file with
     one value per line.
 
-    Raises ``ValueError`` naming the file if it is missing, not a column of numbers, or an
-    ``.npz`` without ``key``.
+    Raises ``ValueError`` naming the file if it is missing, damaged, not a column of real
+    numbers (complex, text, structured or object arrays are refused, never cast), larger
+    than :data:`experiments.results.MAX_ARRAY_ELEMENTS`, or an ``.npz`` without ``key``.
     """
+    from experiments.results import load_arrays
+
     path = Path(path)
     if not path.exists():
         raise ValueError(f"profile file not found: {path}")
-    if path.suffix == ".npz":
-        try:
-            with np.load(path, allow_pickle=False) as data:
-                names = list(data.files)
-                values = data[key] if key in names else None
-        except (ValueError, OSError) as exc:
-            raise ValueError(f"cannot read {path}: {exc}") from exc
+    if path.suffix.lower() == ".npz":
+        arrays = load_arrays(path)  # headers checked: no pickle, complex or giant arrays
+        names = list(arrays)
+        values = arrays.get(key) if key is not None else None
         if values is None:
             hint = ", ".join(k for k in names if k.endswith("_command")) or ", ".join(names[:5])
             raise ValueError(f"{path} is an .npz: name its array with --key (got {key!r}; "
                              f"it has {hint})")
+    elif path.suffix.lower() == ".npy":
+        values = load_arrays(path)[""]
     else:
         try:
-            if path.suffix == ".npy":
-                values = np.load(path, allow_pickle=False)
-            else:
-                with warnings.catch_warnings():  # an empty file: said below, in one line
-                    warnings.simplefilter("ignore", UserWarning)
-                    values = np.loadtxt(path, delimiter="," if path.suffix == ".csv" else None,
-                                        ndmin=1)
+            with warnings.catch_warnings():  # an empty file: said below, in one line
+                warnings.simplefilter("ignore", UserWarning)
+                values = np.loadtxt(path, delimiter="," if path.suffix == ".csv" else None,
+                                    ndmin=1)
         except (ValueError, OSError) as exc:
             raise ValueError(f"profile file {path} is not a column of numbers: {exc}") \
                 from exc

@@ -109,6 +109,12 @@ def is_success(row: dict[str, str], within: int = SUCCESS_ITERATIONS) -> bool:
         and m["jerk_ok"]
 
 
+def _ratio(a: float, b: float) -> float:
+    """``a / b``, NaN unless both are finite and ``b > 0`` (times and limits from a file
+    that may have been edited)."""
+    return a / b if math.isfinite(a) and math.isfinite(b) and b > 0 else math.nan
+
+
 def _verdict(lc: dict, b: dict) -> str:
     if b.get("status") == "failed":
         return "n/a (failed)"
@@ -118,8 +124,10 @@ def _verdict(lc: dict, b: dict) -> str:
     if not math.isfinite(bt):
         return "yes (baseline never synchronises)"
     if math.isfinite(bj) and bj > lim:
-        return f"yes (baseline jerk {bj / lim:.1f}x the limit)"
-    d = (lc["engagement_time_s"] - bt) / bt * 100.0
+        return f"yes (baseline jerk {_ratio(bj, lim):.1f}x the limit)"
+    d = (_ratio(lc["engagement_time_s"], bt) - 1.0) * 100.0
+    if not math.isfinite(d):
+        return "-"
     return f"yes ({-d:.1f} % faster)" if d < 0 else f"no ({d:.1f} % slower)"
 
 
@@ -140,7 +148,8 @@ def _condition_table(name: str, lc_row: dict | None, brows: dict[str, dict]) -> 
              "|---|---|---|---|---|---|---|"]
 
     def ratio(t: float) -> str:
-        return f"{t / ys_t:.3f}" if math.isfinite(t) and math.isfinite(ys_t) else "-"
+        r = _ratio(t, ys_t)
+        return f"{r:.3f}" if math.isfinite(r) else "-"
 
     lc = None
     if lc_row is not None:
@@ -153,9 +162,10 @@ def _condition_table(name: str, lc_row: dict | None, brows: dict[str, dict]) -> 
             conv = lc["converged_iteration"]
             it = str(conv) if conv is not None else (
                 f"not converged in {lc['iterations']}")
+            over = _ratio(lc["max_abs_jerk"], lc["jerk_limit"])
             lines.append(
                 f"| {METHOD_LABELS['learning']} | {_fmt(lc['engagement_time_s'])} "
-                f"| {_fmt0(lc['max_abs_jerk'])} | {_fmt(lc['max_abs_jerk'] / lc['jerk_limit'], 2)} "
+                f"| {_fmt0(lc['max_abs_jerk'])} | {_fmt(over, 2)} "
                 f"| {it} | {ratio(lc['engagement_time_s'])} | |")
     for method in ("fixed_ff", "ff_pid", "classical_ilc", "yardstick"):
         b = brows.get(method)
@@ -174,7 +184,7 @@ def _condition_table(name: str, lc_row: dict | None, brows: dict[str, dict]) -> 
         verdict = _verdict(lc, b) if lc is not None and method != "yardstick" else ""
         lines.append(
             f"| {METHOD_LABELS[method]} | {_fmt(b['engagement_time_s'])} "
-            f"| {_fmt0(b['max_abs_jerk'])} | {_fmt(b['max_abs_jerk'] / b['jerk_limit'], 2)} "
+            f"| {_fmt0(b['max_abs_jerk'])} | {_fmt(_ratio(b['max_abs_jerk'], b['jerk_limit']), 2)} "
             f"| {it} | {ratio(b['engagement_time_s'])} | {verdict} |")
     return lines
 
@@ -326,7 +336,7 @@ def write_report(sweep_dir: str | Path) -> Path:
                 return s + ("" if x["jerk_ok"] else " (jerk!)")
 
             ys = b.get("yardstick")
-            ratio = (lc["engagement_time_s"] / ys["engagement_time_s"]
+            ratio = (_ratio(lc["engagement_time_s"], ys["engagement_time_s"])
                      if lc and ys and ys["status"] != "failed" else math.nan)
             overview.append(
                 f"| `{name}` | {_fmt(lc['engagement_time_s']) if lc else 'failed'}"

@@ -16,6 +16,85 @@ import numpy as np
 
 from plant.interface import Engagement
 
+MAX_ARRAY_ELEMENTS = 50_000_000
+"""Largest array read from a file someone may have sent (400 MB of float64; a campaign's
+longest trace has a few thousand samples): :func:`load_arrays` refuses a header that asks
+for more before it allocates anything."""
+
+ARRAY_KINDS = "biuf"
+"""dtype kinds :func:`load_arrays` accepts by default: bool, integers, real floats (no
+complex, strings, structured or object arrays)."""
+
+
+def _checked_header(fh, name: str, kinds: str, max_elements: int) -> None:
+    """Read and check an ``.npy`` header from ``fh`` (left at the data); ValueError."""
+    fmt = np.lib.format
+    version = fmt.read_magic(fh)
+    if version == (1, 0):
+        shape, _, dtype = fmt.read_array_header_1_0(fh)
+    elif version in ((2, 0), (3, 0)):
+        shape, _, dtype = fmt.read_array_header_2_0(fh)
+    else:
+        raise ValueError(f"{name}: .npy format version {version} is not supported")
+    if dtype.hasobject:
+        raise ValueError(f"{name} holds Python objects (a pickle, which is never loaded); "
+                         "real numbers are expected")
+    if dtype.kind not in kinds or dtype.fields is not None or dtype.subdtype is not None:
+        raise ValueError(f"{name} holds {dtype} data; real numbers are expected")
+    if math.prod(shape) > max_elements:
+        raise ValueError(f"{name} declares {math.prod(shape)} elements (shape {shape}), more "
+                         f"than the {max_elements} accepted")
+
+
+def load_arrays(source: str | Path | bytes, *, keys: Iterable[str] | None = None,
+                kinds: str = ARRAY_KINDS, max_elements: int = MAX_ARRAY_ELEMENTS
+                ) -> dict[str, np.ndarray]:
+    """The arrays of an ``.npz`` (a path or its bytes), or of an ``.npy`` path as ``{"": a}``,
+    read defensively: every header is checked (dtype kind in ``kinds``, at most
+    ``max_elements`` elements) before its data is read, pickles are never loaded, and a
+    damaged, truncated or crafted file is a ``ValueError`` naming it, not a traceback or
+    an allocation of terabytes.
+
+    Parameters
+    ----------
+    source : path or bytes
+        The file, or the bytes of an ``.npz``.
+    keys : iterable of str, optional
+        Only these members of an ``.npz`` (missing ones are left out).
+    kinds, max_elements
+        See :data:`ARRAY_KINDS` and :data:`MAX_ARRAY_ELEMENTS`.
+    """
+    import io
+    import zipfile
+    import zlib
+
+    name = "the data" if isinstance(source, bytes) else str(source)
+    want = None if keys is None else set(keys)
+    try:
+        if not isinstance(source, bytes) and Path(source).suffix.lower() == ".npy":
+            with open(source, "rb") as fh:
+                _checked_header(fh, name, kinds, max_elements)
+                fh.seek(0)
+                return {"": np.load(fh, allow_pickle=False)}
+        out: dict[str, np.ndarray] = {}
+        with zipfile.ZipFile(io.BytesIO(source) if isinstance(source, bytes) else source) as zf:
+            for info in zf.infolist():
+                key = info.filename[:-4] if info.filename.endswith(".npy") else None
+                if key is None or (want is not None and key not in want):
+                    continue
+                with zf.open(info) as fh:
+                    _checked_header(fh, f"{name}[{key}]", kinds, max_elements)
+                with zf.open(info) as fh:
+                    out[key] = np.lib.format.read_array(fh, allow_pickle=False)
+        return out
+    except (OSError, EOFError, zipfile.BadZipFile, zlib.error, MemoryError,
+            NotImplementedError, RuntimeError) as exc:  # RuntimeError: zipfile's encrypted
+        raise ValueError(f"cannot read {name}: {type(exc).__name__}: {exc}") from None
+    except ValueError as exc:
+        if name in str(exc):
+            raise
+        raise ValueError(f"cannot read {name}: {exc}") from None
+
 
 def engagement_arrays(e: Engagement, prefix: str = "") -> dict[str, np.ndarray]:
     """Flatten an engagement into named arrays: ``measured_*``, ``true_*`` and the command."""

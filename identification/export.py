@@ -15,11 +15,20 @@ functions.
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Mapping
 from numbers import Integral, Real
 from typing import Any
 
 import numpy as np
+
+logger = logging.getLogger(__name__)
+
+MAX_ORDER = 100
+"""Most ``b`` or ``f`` coefficients of a model read from a dict or file (a clutch model has
+3; a million would make every simulation take minutes)."""
+MAX_DELAY = 10_000
+"""Largest delay ``nk`` of a model read from a dict or file, samples."""
 
 __all__ = ["model_from_dict", "model_to_control", "model_to_dict", "model_to_matlab"]
 
@@ -94,15 +103,27 @@ def model_from_dict(
                          f"{d['structure']!r}")
     b = _number_list(d["b"], "b", allow_empty=False)
     f = _number_list(d["f"], "f", allow_empty=True)
+    for key, v in (("b", b), ("f", f)):
+        if len(v) > MAX_ORDER:
+            raise ValueError(f"key {key!r}: {len(v)} coefficients, more than the "
+                             f"{MAX_ORDER} a model read from a file may have")
     nk = d["nk"]
     if not isinstance(nk, Integral) or isinstance(nk, bool) or nk < 0:
         raise ValueError(f"key 'nk': expected a non-negative integer, got {nk!r}")
+    if nk > MAX_DELAY:
+        raise ValueError(f"key 'nk': {nk} samples of delay, more than the {MAX_DELAY} a "
+                         "model read from a file may have")
     ts = _finite_number(d["sample_time_s"], "sample_time_s")
     if ts <= 0:
         raise ValueError(f"key 'sample_time_s': must be positive, got {ts!r}")
-    return cls(b, f, int(nk), sample_time_s=ts,
-               u_offset=_finite_number(d["u_offset"], "u_offset"),
-               y_offset=_finite_number(d["y_offset"], "y_offset"))
+    model = cls(b, f, int(nk), sample_time_s=ts,
+                u_offset=_finite_number(d["u_offset"], "u_offset"),
+                y_offset=_finite_number(d["y_offset"], "y_offset"))
+    radius = float(np.max(np.abs(model.poles))) if f else 0.0
+    if radius > 1.0 + 1e-9:  # on the circle (an integrator) is a model's choice
+        logger.warning("the model read has a pole at |z| = %.4g, outside the unit circle: "
+                       "its free-run simulation diverges", radius)
+    return model
 
 
 def model_to_matlab(model: Any) -> dict[str, Any]:

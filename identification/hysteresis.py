@@ -823,7 +823,7 @@ def characterisation_from_arrays(arrays: Any) -> ValveCharacterisation:
             raise ValueError(f"valve tables: bad Factor table of the {name}")
         tables.append(FactorTable(kind=kind, extremum_bar=ext, distance_bar=dist, f=f))
     sc, rms = get("scalars", 1), get("fit_rms_4_16_bar", 1)
-    if sc.size != len(_SCALARS) or rms.size != 2:
+    if sc.size != len(_SCALARS) or rms.size != 2 or not np.all(np.isfinite(sc)):
         raise ValueError("valve tables: bad figures")
     landing = None
     if "landing" in arrays:

@@ -85,10 +85,13 @@ class Estimation:
     passes: int = 30
 
     def __post_init__(self) -> None:
-        for name, low in (("nb", 1), ("nf", 1), ("nk", 0), ("passes", 1)):
+        # upper bounds: far beyond what a clutch model needs, short of a configuration that
+        # allocates gigabytes (nb = 100000) or plans for minutes
+        for name, low, high in (("nb", 1, 20), ("nf", 1, 20), ("nk", 0, 50),
+                                ("passes", 1, 1000)):
             v = getattr(self, name)
-            _need(self, name, isinstance(v, int) and not isinstance(v, bool) and v >= low,
-                  f"an integer >= {low}")
+            _need(self, name, isinstance(v, int) and not isinstance(v, bool)
+                  and low <= v <= high, f"an integer in [{low}, {high}]")
         _need(self, "forgetting", _finite(self.forgetting) and 0 < self.forgetting <= 1,
               "in (0, 1]")
 
@@ -125,7 +128,7 @@ class SlipIntegrator:
 
     def __post_init__(self) -> None:
         _need(self, "nb", isinstance(self.nb, int) and not isinstance(self.nb, bool)
-              and self.nb >= 1, "an integer >= 1")
+              and 1 <= self.nb <= 20, "an integer in [1, 20]")
         _need(self, "leak", _finite(self.leak) and 0 < self.leak < 1, "in (0, 1)")
 
 
@@ -347,8 +350,8 @@ class DrivelineCheck:
     def __post_init__(self) -> None:
         for name, low in (("nb", 1), ("n_poles", 2)):
             v = getattr(self, name)
-            _need(self, name, isinstance(v, int) and not isinstance(v, bool) and v >= low,
-                  f"an integer >= {low}")
+            _need(self, name, isinstance(v, int) and not isinstance(v, bool)
+                  and low <= v <= 20, f"an integer in [{low}, 20]")
         _need(self, "max_damping_ratio", _finite(self.max_damping_ratio)
               and 0.0 < self.max_damping_ratio < 1.0, "in (0, 1)")
         band = self.band_hz

@@ -78,12 +78,25 @@ def test_negative_zero_survives():
     (lambda d: d.update(u_offset=float("nan")), "'u_offset'"),
     (lambda d: d.update(y_offset=None), "'y_offset'"),
     (lambda d: d.update(y_offset=False), "'y_offset'"),
+    (lambda d: d.update(f=[0.0] * 1_000_000), "'f'.*1000000 coefficients"),
+    (lambda d: d.update(b=[0.1] * 101), "'b'.*101 coefficients"),
+    (lambda d: d.update(nk=10**12), "'nk'.*samples of delay"),
 ])
 def test_from_dict_validates(mutate, match):
     d = MODELS["third order"].to_dict()
     mutate(d)
     with pytest.raises(ValueError, match=match):
         OutputErrorModel.from_dict(d)
+
+
+def test_from_dict_warns_of_an_unstable_model_and_not_of_an_integrator(caplog):
+    d = MODELS["third order"].to_dict()
+    with caplog.at_level("WARNING", logger="identification.export"):
+        OutputErrorModel.from_dict(d)
+        OutputErrorModel.from_dict(dict(d, f=[-1.0]))  # a pole at 1: an integrator
+        assert not caplog.records
+        m = OutputErrorModel.from_dict(dict(d, f=[-2.5, 1.0, 0.2]))
+    assert "|z| = 1.927" in caplog.text and not m.is_stable()
 
 
 def test_from_dict_refuses_non_mapping():

@@ -45,6 +45,8 @@ TOML = {
     "p1_bounds": "[controller.laws]\np1_bounds_bar = [1, 2, 3]\n",
     "p1_bounds_text": '[controller.laws]\np1_bounds_bar = ["a", 2]\n',
     "rho": "[controller.laws]\nrho = 0.6\n",
+    "nb_huge": "[controller.estimation]\nnb = 100000\n",
+    "k2_star_huge": "[controller.lp]\nk2_star = 10000000\n",
     "u_ub": "[controller.lp]\nu_ub = 30\n",
     "u_lb": "[controller.lp]\nu_lb = -5\n",
     "u_ub_p1": "[controller]\np1_0_bar = 19\n[controller.lp]\nu_ub = 30\n",
@@ -149,6 +151,8 @@ BAD: list = [
           ("p1_bounds", ["p1_bounds_bar", "[1, 2, 3]"]),
           ("p1_bounds_text", ["p1_bounds_bar", "'a'"]),
           ("rho", ["rho", "0.6"]),
+          ("nb_huge", ["nb", "100000", "[1, 20]"]),
+          ("k2_star_huge", ["k2_star", "10000000", "[3, 1000]"]),
           ("u_ub", ["u_ub = 30", "command range [0, 20]"]),
           ("u_lb", ["u_lb = -5", "command range [0, 20]"]),
           ("u_ub_p1", ["u_ub = 30", "command range [0, 20]"]),
@@ -228,6 +232,9 @@ BAD: list = [
     pytest.param(["campaign", "--resume", "{d}/row_text"], ["unusable checkpoint",
                                                             "TypeError"],
                  id="resume-crafted-row-value"),
+    pytest.param(["campaign", "--resume", "{d}/npz_crafted"], ["unusable checkpoint",
+                                                               "BadZipFile"],
+                 id="resume-crafted-npz"),
     pytest.param(["campaign", "--resume", "{d}/foreign"],
                  ["not a clutch-ilc campaign checkpoint"], id="resume-foreign-json"),
     pytest.param(["campaign", "--resume", "{d}/not_json"], ["cannot read", "checkpoint.json"],
@@ -313,6 +320,16 @@ BAD: list = [
                  ["object.npy", "pickle"], id="engage-npy-with-pickle"),
     pytest.param(["engage", "--profile", "file", "--file", "{d}/two_d.npy", "--out", "{out}"],
                  ["two_d.npy", "one column"], id="engage-npy-2d"),
+    pytest.param(["engage", "--profile", "file", "--file", "{d}/half.npz", "--key", "a_command",
+                  "--out", "{out}"], ["half.npz", "BadZipFile"], id="engage-npz-truncated"),
+    pytest.param(["engage", "--profile", "file", "--file", "{d}/crc.npz", "--key", "a_command",
+                  "--out", "{out}"], ["crc.npz", "Bad CRC-32"], id="engage-npz-damaged"),
+    pytest.param(["engage", "--profile", "file", "--file", "{d}/giant.npy", "--out", "{out}"],
+                 ["giant.npy", "declares 1000000000000 elements"], id="engage-npy-giant-header"),
+    pytest.param(["engage", "--profile", "file", "--file", "{d}/complex.npy", "--out", "{out}"],
+                 ["complex.npy", "complex128", "real numbers"], id="engage-npy-complex"),
+    pytest.param(["engage", "--profile", "file", "--file", "{d}/struct.npy", "--out", "{out}"],
+                 ["struct.npy", "real numbers"], id="engage-npy-structured"),
     # ---- valve ----
     pytest.param(["valve"], ["--out"], id="valve-no-out"),
     pytest.param(["valve", "--out", ""], ["--out", "''"], id="valve-out-empty"),
@@ -337,6 +354,11 @@ BAD: list = [
     pytest.param(["valve", "--temperature", "200", "--out", "{out}"],
                  ["--temperature", "'200'"], id="valve-temperature"),
     # ---- sweep ----
+    pytest.param(["sweep", "--workers", "2147483648", "--out", "{out}"],
+                 ["--workers", "at most 1024"], id="sweep-workers-huge"),
+    pytest.param(["sweep", "--variations", "1000000000", "--out", "{out}"],
+                 ["--variations", "at most 100000", "--seed offsets"],
+                 id="sweep-variations-huge"),
     pytest.param(["sweep", "--seed", "-1", "--out", "{out}"], ["--seed", "'-1'"],
                  id="sweep-seed-negative"),
     pytest.param(["sweep", "--temperatures", "", "--out", "{out}"], ["--temperatures", "''"],
@@ -390,6 +412,8 @@ BAD: list = [
                  id="report-baselines-csv-columns"),
     # ---- bench ----
     pytest.param(["bench"], ["--out"], id="bench-no-out"),
+    pytest.param(["bench", "--repeats", "1000000000", "--out", "{out}"],
+                 ["--repeats", "at most 10000"], id="bench-repeats-huge"),
     pytest.param(["bench", "--out", ""], ["--out", "''"], id="bench-out-empty"),
     pytest.param(["bench", "--out", "{d}/afile"], ["afile", "is a file"], id="bench-out-a-file"),
     pytest.param(["bench", "--out", "{d}/afile/b"], ["afile/b", "is a file"],
@@ -473,6 +497,16 @@ def make_table(d: Path, done: Path) -> Path:
     np.savez(d / "cmd.npz", a_command=np.full(100, 0.6), b_command=np.full(100, 0.7))
     np.save(d / "object.npy", np.array([{"a": 1}, None], dtype=object), allow_pickle=True)
     np.save(d / "two_d.npy", np.full((10, 2), 0.5))
+    blob = (d / "cmd.npz").read_bytes()
+    (d / "half.npz").write_bytes(blob[:len(blob) // 2])
+    damaged = bytearray(blob)
+    damaged[len(damaged) // 3] ^= 0x01
+    (d / "crc.npz").write_bytes(bytes(damaged))
+    with open(d / "giant.npy", "wb") as fh:  # a header asking for 8 TB, and no data
+        np.lib.format.write_array_header_1_0(fh, {"descr": "<f8", "fortran_order": False,
+                                                  "shape": (10**12,)})
+    np.save(d / "complex.npy", np.full(50, 0.5 + 0.1j))
+    np.save(d / "struct.npy", np.zeros(50, dtype=[("a", "<f8"), ("b", "<i4")]))
     # checkpoints: the pickle of version 0.1 (with a payload), damaged and foreign ones
     for name, sweep, base in (("rep_binary", b"\xff\xfe\x00 not text\n", None),
                               ("rep_columns", b"name\nx\n", None),
@@ -486,7 +520,8 @@ def make_table(d: Path, done: Path) -> Path:
     (d / "pickled").mkdir()
     (d / "pickled" / "checkpoint.pkl").write_bytes(_payload_pickle(d / "PWNED_pickle"))
     for name in ("tampered", "tampered_npz", "no_npz", "schema9", "bad_index", "foreign",
-                 "not_json", "os_system", "done_negative", "done_beyond", "row_text"):
+                 "not_json", "os_system", "done_negative", "done_beyond", "row_text",
+                 "npz_crafted"):
         shutil.copytree(done, d / name)
     text = (d / "tampered" / "checkpoint.json").read_text()
     (d / "tampered" / "checkpoint.json").write_text(text.replace('"done":1', '"done":0', 1))
@@ -501,6 +536,12 @@ def make_table(d: Path, done: Path) -> Path:
     _rewrite(d / "done_negative", lambda b: b.update(done=-1))
     _rewrite(d / "done_beyond", lambda b: b.update(done=7))
     _rewrite(d / "row_text", lambda b: b["rows"][0].update(gamma="abc"))
+    first = sorted((d / "npz_crafted" / "checkpoint.traces").glob("it00.*.npz"))[0]
+    cut = first.read_bytes()[:100]  # truncated, with its checksum in the JSON recomputed
+    first.write_bytes(cut)
+    _rewrite(d / "npz_crafted", lambda b: [e.update(sha256=hashlib.sha256(cut).hexdigest())
+                                           for e in b["traces"] if e["file"].endswith(
+                                               first.name)])
     (d / "not_json" / "checkpoint.json").write_bytes(b"\x80\x81 not json")
     _rewrite(d / "os_system", lambda b: b["meta"].update(
         bench="user", bench_spec="os:system", bench_module="os", bench_factory="system",

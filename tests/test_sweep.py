@@ -277,6 +277,19 @@ def test_cli_sweep_with_baselines_report_and_figure(tmp_path, capsys):
     (out / "report.md").unlink()
     assert main(["report", "--sweep", str(out)]) == 0
     assert (out / "report.md").read_text() == report
+    # an edited table (a zero limit, a zero yardstick time) is reported with "-", not a crash
+    for name, key, match in (("sweep.csv", "jerk_limit", None),
+                             ("baselines.csv", "engagement_time_s", "yardstick")):
+        table = _read(out / name)
+        for r in table:
+            if match is None or r["method"] == match:
+                r[key] = "0"
+        with open(out / name, "w", newline="") as fh:
+            w = csv.DictWriter(fh, fieldnames=list(table[0]))
+            w.writeheader()
+            w.writerows(table)
+    assert main(["report", "--sweep", str(out)]) == 0
+    assert "| - |" in (out / "report.md").read_text()
     capsys.readouterr()
 
 

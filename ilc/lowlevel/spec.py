@@ -188,7 +188,9 @@ class LPSpec:
                "in [0, 1]")
         for name in ("k2_star", "k1_min", "k1_max", "n_contact"):
             _check(self, name, _integer(getattr(self, name)), "an integer")
-        _check(self, "k2_star", self.k2_star >= 3, ">= 3")
+        _check(self, "k2_star", 3 <= self.k2_star <= 1000,
+               "in [3, 1000] (1000 samples: 10 s of slip phase at 10 ms)")
+        _check(self, "k1_max", self.k1_max <= 1000, "<= 1000")
         _check(self, "n_contact", self.n_contact >= 1, ">= 1")
         if self.k1_min <= self.n_contact:
             raise ValueError(f"LPSpec.k1_min ({self.k1_min}) must exceed n_contact "
