@@ -342,7 +342,7 @@ def _load_blocks(out: Path, path: Path, entries: Any
         if _sha256(blob) != e["sha256"]:
             raise ValueError(f"{f} fails its checksum: the file was changed or damaged")
         try:
-            block = unpack_traces(load_arrays(blob), e.get("index"))
+            block = unpack_traces(load_arrays(blob, name=str(f)), e.get("index"))
         except ValueError as exc:
             raise ValueError(f"{path}: unusable checkpoint ({exc})") from None
         traces.update(block)
@@ -370,7 +370,7 @@ def _load_npz(out: Path, body: dict, schema: int) -> dict[str, np.ndarray]:
             raise ValueError(f"cannot read {npz}: no such file")
         raise ValueError(f"{npz} fails its checksum: the file was changed or damaged")
     try:
-        arrays = load_arrays(blob)
+        arrays = load_arrays(blob, name=str(npz))
         return arrays if schema == 1 else unpack_traces(arrays, body.get("traces_index"))
     except ValueError as exc:
         raise ValueError(f"{path}: unusable checkpoint ({exc})") from None

@@ -47,8 +47,8 @@ def _checked_header(fh, name: str, kinds: str, max_elements: int) -> None:
 
 
 def load_arrays(source: str | Path | bytes, *, keys: Iterable[str] | None = None,
-                kinds: str = ARRAY_KINDS, max_elements: int = MAX_ARRAY_ELEMENTS
-                ) -> dict[str, np.ndarray]:
+                kinds: str = ARRAY_KINDS, max_elements: int = MAX_ARRAY_ELEMENTS,
+                name: str | None = None) -> dict[str, np.ndarray]:
     """The arrays of an ``.npz`` (a path or its bytes), or of an ``.npy`` path as ``{"": a}``,
     read defensively: every header is checked (dtype kind in ``kinds``, at most
     ``max_elements`` elements) before its data is read, pickles are never loaded, and a
@@ -63,12 +63,15 @@ def load_arrays(source: str | Path | bytes, *, keys: Iterable[str] | None = None
         Only these members of an ``.npz`` (missing ones are left out).
     kinds, max_elements
         See :data:`ARRAY_KINDS` and :data:`MAX_ARRAY_ELEMENTS`.
+    name : str, optional
+        What the messages call the file (default: its path; for bytes, "the data").
     """
     import io
     import zipfile
     import zlib
 
-    name = "the data" if isinstance(source, bytes) else str(source)
+    if name is None:
+        name = "the data" if isinstance(source, bytes) else str(source)
     want = None if keys is None else set(keys)
     try:
         if not isinstance(source, bytes) and Path(source).suffix.lower() == ".npy":
