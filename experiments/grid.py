@@ -218,6 +218,65 @@ def read_json(path: Path) -> dict | None:
     return doc if isinstance(doc, dict) else None
 
 
+SUMMARY_FIGURES = ("final_engagement_time_s", "final_max_abs_jerk", "converged_iteration",
+                   "converged_engagement_time_s", "converged_max_abs_jerk", "jerk_limit")
+"""Keys of a cached ``summary.json`` that must be numbers (or null) to be used as is."""
+
+
+def _summary_mismatch(condition: Condition, summary: dict) -> str | None:
+    """Why a cached ``summary.json`` is not this condition's (None: it is)."""
+    for key, want in (("temperature_c", condition.temperature_c),
+                      ("inertia_kgm2", condition.inertia_kgm2), ("seed", condition.seed)):
+        got = summary.get(key)
+        if (isinstance(got, bool) or not isinstance(got, int | float)
+                or float(got) != float(want)):
+            return f"says {key} = {got!r}, the condition {want!r}"
+    for key in SUMMARY_FIGURES:
+        v = summary.get(key)
+        if v is not None and (isinstance(v, bool) or not isinstance(v, int | float)):
+            return f"holds {key} = {v!r}, not a number"
+    return None
+
+
+def condition_conflict(condition: Condition, iterations: int, out_root: str | Path,
+                       inner_loop: str | None = None) -> str | None:
+    """Why running ``condition`` into ``out_root`` would replace a campaign there that
+    was run with other settings (None: nothing would be lost).
+
+    :func:`run_condition` starts a condition afresh where its folder holds a campaign of
+    another plant, seed, inner loop or bench, or more iterations than asked; a sweep
+    checks every condition with this first (:func:`experiments.sweep.run_sweep`), so
+    finished campaigns are not overwritten by a sweep into the wrong folder.
+    """
+    from experiments.checkpoint import JSON_NAME
+
+    out = Path(out_root) / condition.name
+    if not out.exists() or (out.is_dir() and not any(out.iterdir())):
+        return None
+    if not out.is_dir():
+        return "a file, not a campaign folder"
+    meta = read_json(out / CONDITION_JSON)
+    if meta is None:  # a grid folder may hold its baselines alone; a campaign checkpoints
+        return (f"a campaign without a readable {CONDITION_JSON}"
+                if (out / JSON_NAME).exists() else None)
+    loop = inner_loop if inner_loop is not None else default_inner_loop()
+    spec = _canon({"condition": condition.to_dict(), "inner_loop": loop})
+    old = meta.get("condition") if isinstance(meta.get("condition"), dict) else {}
+    for key, want in spec["condition"].items():
+        if old.get(key) != want:
+            return f"another {key} ({old.get(key)!r}, this sweep {want!r})"
+    if meta.get("inner_loop") != spec["inner_loop"]:
+        return f"the inner loop {meta.get('inner_loop')!r}, this sweep {spec['inner_loop']!r}"
+    done = meta.get("iterations")
+    if isinstance(done, int) and not isinstance(done, bool) and done > iterations:
+        ck = read_json(out / JSON_NAME) or {}
+        body = ck.get("checkpoint") if isinstance(ck.get("checkpoint"), dict) else {}
+        ran = body.get("done", done if meta.get("complete") else 0)
+        if isinstance(ran, int) and ran > iterations:
+            return f"{ran} iterations run, this sweep asks for {iterations}"
+    return None
+
+
 def _summary_row(condition: Condition, summary: dict, status: str, wall_s: float | None
                  ) -> dict[str, Any]:
     row: dict[str, Any] = {"name": condition.name, "group": condition.group, "status": status,
@@ -330,7 +389,11 @@ def run_condition(condition: Condition, iterations: int, out_root: str | Path,
     if same and meta.get("complete") and meta.get("iterations") == iterations:
         s = read_json(out / "summary.json")
         if s is not None and s.get("iterations") == iterations:
-            return _summary_row(condition, s, "cached", meta.get("wall_s"))
+            why = _summary_mismatch(condition, s)
+            if why is None:
+                return _summary_row(condition, s, "cached", meta.get("wall_s"))
+            log.warning("%s: summary.json %s (edited or copied?): written again from the "
+                        "checkpoint", condition.name, why)
     t0 = time.perf_counter()
     state = None
     if same and (out / CHECKPOINT).exists():

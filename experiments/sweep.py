@@ -65,6 +65,7 @@ from experiments.grid import (
     NOMINAL_TEMPERATURE_C,
     TUNED_JSON,
     Condition,
+    condition_conflict,
     default_inner_loop,
     expand_grid,
     failed_baseline,
@@ -284,6 +285,28 @@ class SweepResult:
         return [r for r in self.rows + self.baseline_rows if r.get("status") == "failed"]
 
 
+def check_sweep_folder(out: Path, conditions: Sequence[Condition], iterations: int,
+                       inner_loop: str) -> None:
+    """``ValueError`` where a sweep into ``out`` would lose what is there, before anything
+    is written: a folder that is not empty and holds no sweep (``sweep.json``: a sweep
+    writes and removes its tables there), or campaigns of ``conditions`` run with other
+    settings (another plant, seed, inner loop or bench, more iterations:
+    :func:`experiments.grid.condition_conflict`), which would be started afresh over the
+    top. The same sweep again, or with more iterations or more conditions, continues."""
+    if not out.exists() or not out.is_dir() or not any(out.iterdir()):
+        return
+    if not (out / SWEEP_JSON).is_file():
+        raise ValueError(f"{out} is not empty and holds no sweep ({SWEEP_JSON}): a sweep "
+                         "writes and removes files there; give a new or empty folder")
+    conflicts = [f"{c.name}: {why}" for c in conditions
+                 if (why := condition_conflict(c, iterations, out, inner_loop)) is not None]
+    if conflicts:
+        more = f" and {len(conflicts) - 2} more" if len(conflicts) > 2 else ""
+        raise ValueError(f"{out} holds campaigns that this sweep would replace "
+                         f"({'; '.join(conflicts[:2])}{more}): give another --out, or remove "
+                         "those folders to run them afresh")
+
+
 def run_sweep(conditions: Sequence[Condition], *, iterations: int, out: str | Path,
               workers: int = 2, scheduler: Any = None, inner_loop: str | None = None,
               plots: bool = True, baselines: bool = True, yardstick_budget: int | None = None,
@@ -358,6 +381,7 @@ def run_sweep(conditions: Sequence[Condition], *, iterations: int, out: str | Pa
                          f"have {', '.join(bases)}")
     base = bases[0] if bases else "default"
     limit = bl.campaign_jerk_limit(bench_preset(base), loop) if grid else math.nan
+    check_sweep_folder(out, conditions, iterations, loop)
     ex = make_executor(workers, scheduler)  # first: an unreachable scheduler writes nothing
     try:
         out.mkdir(parents=True, exist_ok=True)

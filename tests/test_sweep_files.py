@@ -142,3 +142,63 @@ def test_baselines_refuse_grid_conditions_of_two_presets(tmp_path):
         c for c in expand_grid([70], [8.4], base="transmission")]
     with pytest.raises(ValueError, match="one bench preset"):
         run_sweep(conds, out=tmp_path, runner=fake_runner, **TINY_BASELINES)
+
+
+# --- what a sweep must not lose ---------------------------------------------------------------
+def _sweep(out: Path, capsys, *extra: str) -> tuple[int, str]:
+    from experiments.cli import main
+
+    code = main(["sweep", "--temperatures", "40", "--inertias", "8.4", "--iterations", "1",
+                 "--inner-loop", "none", "--workers", "0", "--no-baselines", "--no-plots",
+                 "--quiet", "--out", str(out), *extra])
+    return code, capsys.readouterr().err
+
+
+def test_a_sweep_refuses_a_folder_that_is_not_a_sweep(tmp_path, capsys):
+    (tmp_path / "report.md").write_text("my notes\n")
+    (tmp_path / "sweep.csv").write_text("mine\n")
+    code, err = _sweep(tmp_path, capsys)
+    assert code == 2 and "holds no sweep (sweep.json)" in err, err
+    assert (tmp_path / "report.md").read_text() == "my notes\n"
+    assert (tmp_path / "sweep.csv").read_text() == "mine\n"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["report.md", "sweep.csv"]
+
+
+def test_a_sweep_does_not_replace_campaigns_run_with_other_settings(tmp_path, capsys):
+    """Another seed (other random plants) or fewer iterations would start finished
+    campaigns afresh over the top: refused, one line naming the first; more iterations,
+    or the same sweep again, continue; an edited cached summary is written again."""
+    out = tmp_path / "sw"
+    assert _sweep(out, capsys, "--variations", "1")[0] == 0
+    before = (out / "plant_000" / "summary.json").read_text()
+    code, err = _sweep(out, capsys, "--variations", "1", "--seed", "5")
+    assert code == 2 and "T40_J8.4: another seed (0, this sweep 5)" in err, err
+    assert "plant_000: another seed" in err, err
+    assert len(err.strip().splitlines()) == 1, err
+    assert (out / "plant_000" / "summary.json").read_text() == before
+    code, err = _sweep(out, capsys, "--iterations", "1")  # argparse keeps the last one
+    assert code == 0, err
+    from experiments.cli import main
+
+    code = main(["sweep", "--temperatures", "40", "--inertias", "8.4", "--iterations", "2",
+                 "--inner-loop", "none", "--workers", "0", "--no-baselines", "--no-plots",
+                 "--quiet", "--out", str(out)])
+    assert code == 0  # more iterations: the campaign continues
+    rows = {r["name"]: r for r in _read(out / "sweep.csv")}
+    assert rows["T40_J8.4"]["iterations"] == "2"
+    code, err = _sweep(out, capsys)  # back to 1: the 2-iteration campaign would be lost
+    assert code == 2 and "T40_J8.4: 2 iterations run, this sweep asks for 1" in err, err
+    # a cached summary.json someone edited is not believed
+    import json
+
+    s = json.loads((out / "T40_J8.4" / "summary.json").read_text())
+    true_time = s["final_engagement_time_s"]
+    s.update(temperature_c=999.0, final_engagement_time_s="fast")
+    (out / "T40_J8.4" / "summary.json").write_text(json.dumps(s))
+    code = main(["sweep", "--temperatures", "40", "--inertias", "8.4", "--iterations", "2",
+                 "--inner-loop", "none", "--workers", "0", "--no-baselines", "--no-plots",
+                 "--quiet", "--out", str(out)])
+    assert code == 0
+    row = {r["name"]: r for r in _read(out / "sweep.csv")}["T40_J8.4"]
+    assert row["status"] == "ok" and float(row["temperature_c"]) == 40.0
+    assert float(row["final_engagement_time_s"]) == true_time
