@@ -214,7 +214,12 @@ def bench_from_args(args: Any, values: dict[str, Any] | None = None) -> BenchCon
         values = {}
         if path is not None:
             data = read_toml(_config_path(path))
-            values = data.get("bench", {}) if isinstance(data.get("bench"), dict) else data
+            if "bench" in data:
+                values = data["bench"]
+            elif {"controller", "campaign"} & set(data):  # a campaign file without [bench]
+                values = {}
+            else:  # a flat table of bench keys
+                values = data
     if not isinstance(values, dict):
         raise ValueError(f"[bench] in {path} must be a table")
     values = dict(values)

@@ -128,6 +128,11 @@ def _check_values(name: str, values: Sequence[float], *, lo: float | None = None
             raise ValueError(f"{name} must be <= {hi:g}, got {v!r}")
         if f in out:
             raise ValueError(f"{name}: {v!r} is given twice")
+        same = [g for g in out if _tag(g) == _tag(f)]
+        if same:
+            raise ValueError(f"{name}: {same[0]!r} and {f!r} name the same folder "
+                             f"({_tag(f)}: six significant digits); give values that "
+                             "differ there")
         out.append(f)
     return out
 
@@ -311,15 +316,34 @@ def tuned_cache(out: Path, budget: int, jerk_limit: float, base: str = "default"
     (a file without ``bench_preset`` was tuned on the default bench)."""
     d = read_json(out / TUNED_JSON)
     if d and d.get("budget") == budget and d.get("jerk_limit") == jerk_limit \
-            and d.get("bench_preset", "default") == base and "current" in d and "pressure" in d:
-        return {"current": d["current"], "pressure": d["pressure"]}
+            and d.get("bench_preset", "default") == base:
+        tuned = _checked_tuned(d, out / TUNED_JSON)
+        if tuned is not None:
+            return tuned
     shared = load_entry("tuned", _tuned_spec(budget, jerk_limit, base))
-    if isinstance(shared, dict) and all(isinstance(shared.get(k), dict)
-                                        for k in ("current", "pressure")):
-        tuned = {"current": shared["current"], "pressure": shared["pressure"]}
+    tuned = _checked_tuned(shared, "the cache's tuned profiles")
+    if tuned is not None:
         _write_tuned(out, budget, jerk_limit, tuned, base)  # the sweep's own copy
-        return tuned
-    return None
+    return tuned
+
+
+def _checked_tuned(d: Any, where: object) -> dict[str, dict] | None:
+    """The ``current`` and ``pressure`` profiles of ``d`` where both are valid profiles of
+    their kind; else None (tuned again), with a warning where they are there but bad."""
+    from experiments.yardstick import FillRampProfile
+
+    if not isinstance(d, dict) or not all(isinstance(d.get(k), dict)
+                                          for k in ("current", "pressure")):
+        return None
+    try:
+        for kind in ("current", "pressure"):
+            if FillRampProfile.from_dict(d[kind]).kind != kind:
+                raise ValueError(f"the {kind} profile is of kind {d[kind].get('kind')!r}")
+    except (TypeError, ValueError) as exc:
+        log.warning("ignoring the tuned feed-forward profiles of %s (%s): tuning again",
+                    where, exc)
+        return None
+    return {"current": d["current"], "pressure": d["pressure"]}
 
 
 def _tuned_spec(budget: int, jerk_limit: float, base: str) -> dict[str, Any]:

@@ -74,6 +74,10 @@ SEARCH_FIELDS = ("fill_level", "fill_s", "hold_level", "hold_s", "peak_level", "
 # --------------------------------------------------------------------------------------
 # the profile
 # --------------------------------------------------------------------------------------
+MAX_PROFILE_S = 60.0
+"""Longest fill-ramp profile, s (an engagement is about 1 s; the engage command's limit)."""
+
+
 @dataclass(frozen=True)
 class FillRampProfile:
     """Fill pulse, hold, ramp, release ramp, then a ramp to full command (clamp).
@@ -105,9 +109,14 @@ class FillRampProfile:
             if f.name == "kind":
                 continue
             v = getattr(self, f.name)
-            if not isinstance(v, int | float) or not math.isfinite(v) or v < 0:
+            if (isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v)
+                    or v < 0):
                 raise ValueError(f"{f.name} must be a finite number >= 0, got {v!r}")
             object.__setattr__(self, f.name, float(v))
+        total = sum(getattr(self, f.name) for f in dataclasses.fields(self)
+                    if f.name.endswith("_s"))
+        if total > MAX_PROFILE_S:
+            raise ValueError(f"the profile lasts {total:g} s, more than {MAX_PROFILE_S:g} s")
 
     def command(self, sample_time_s: float = COMMAND_SAMPLE_TIME_S) -> np.ndarray:
         """The profile sampled at ``sample_time_s`` (command units, one value per sample)."""

@@ -76,3 +76,18 @@ def test_repeat_pressure_command_from_npz_spreads_a_little(tmp_path, capsys):
     lockup = [float(r["lockup_time_s"]) for r in rows]
     assert 0.0 < max(lockup) - min(lockup) < 0.002
     assert "std" in capsys.readouterr().out
+
+
+def test_a_campaign_file_without_a_bench_table_is_the_default_bench(tmp_path, capsys):
+    """A campaign configuration (only [controller]) given to engage: the default bench, as
+    with no file (it was read as a flat bench table and refused: 'unknown parameter
+    controller')."""
+    cfg = tmp_path / "campaign.toml"
+    cfg.write_text("[controller]\ngamma0 = 0.2\n")
+    assert main(["engage", "--profile", "ramp", "--config", str(cfg), "--out",
+                 str(tmp_path / "a")]) == 0
+    assert main(["engage", "--profile", "ramp", "--out", str(tmp_path / "b")]) == 0
+    a = json.loads((tmp_path / "a" / "summary.json").read_text())
+    b = json.loads((tmp_path / "b" / "summary.json").read_text())
+    assert a["engagement_time_s"] == b["engagement_time_s"]
+    capsys.readouterr()

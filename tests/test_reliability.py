@@ -354,6 +354,9 @@ BAD: list = [
     pytest.param(["valve", "--temperature", "200", "--out", "{out}"],
                  ["--temperature", "'200'"], id="valve-temperature"),
     # ---- sweep ----
+    pytest.param(["sweep", "--temperatures", "40.0000001,40.0000002", "--out", "{out}"],
+                 ["40.0000001 and 40.0000002 name the same folder"],
+                 id="sweep-temperatures-one-folder"),
     pytest.param(["sweep", "--workers", "2147483648", "--out", "{out}"],
                  ["--workers", "at most 1024"], id="sweep-workers-huge"),
     pytest.param(["sweep", "--variations", "1000000000", "--out", "{out}"],
@@ -611,6 +614,7 @@ def test_a_pickled_checkpoint_runs_nothing(table, tmp_path, capsys):
     cond = expand_grid([40], [8.4])[0]
     sweep = tmp_path / "sweep"
     (sweep / cond.name).mkdir(parents=True)
+    (sweep / "sweep.json").write_text("{}")  # a sweep's folder (another is refused)
     (sweep / cond.name / "checkpoint.pkl").write_bytes(_payload_pickle(marker))
     (sweep / cond.name / CONDITION_JSON).write_text(json.dumps(
         {"condition": cond.to_dict(), "inner_loop": default_inner_loop(), "iterations": 1,

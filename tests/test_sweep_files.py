@@ -202,3 +202,22 @@ def test_a_sweep_does_not_replace_campaigns_run_with_other_settings(tmp_path, ca
     row = {r["name"]: r for r in _read(out / "sweep.csv")}["T40_J8.4"]
     assert row["status"] == "ok" and float(row["temperature_c"]) == 40.0
     assert float(row["final_engagement_time_s"]) == true_time
+
+
+def test_edited_tuned_profiles_are_tuned_again(tmp_path, caplog):
+    import json
+    import logging
+
+    run_sweep(expand_grid([40], [8.4]), out=tmp_path, runner=fake_runner, **TINY_BASELINES)
+    path = tmp_path / "feedforward_tuned.json"
+    good = json.loads(path.read_text())
+    for edit in ({"current": {**good["current"], "fill_s": 1e12}},
+                 {"current": good["pressure"], "pressure": good["current"]}):
+        path.write_text(json.dumps({**good, **edit}))
+        with caplog.at_level(logging.WARNING, logger="clutch_ilc"):
+            caplog.clear()
+            run_sweep(expand_grid([40], [8.4]), out=tmp_path, runner=fake_runner,
+                      **TINY_BASELINES)
+        assert "ignoring the tuned feed-forward profiles" in caplog.text
+        assert json.loads(path.read_text()) == good  # tuned again, the same profiles
+        assert all(r["status"] == "ok" for r in _read(tmp_path / "baselines.csv"))
