@@ -13,11 +13,7 @@ from experiments.plots import plot_engagement
 from experiments.profiles import fill_ramp_profile, load_profile, step_profile
 from experiments.results import engagement_arrays, save_csv, save_json, save_npz
 from plant import make_bench
-from plant.bench import PRESSURE_COMMAND_MAX_BAR
-
-MAX_ENGAGEMENT_S = 60.0
-"""Longest engagement ``clutch-ilc engage`` runs (command samples x ``--command-sample-time``),
-s: the bench records 1000 samples a second of it; an engagement is over in about 2 s."""
+from plant.bench import MAX_ENGAGEMENT_S, PRESSURE_COMMAND_MAX_BAR
 
 
 def _check_command(command: np.ndarray, ts: float, kind: str, cfg, source: str) -> None:

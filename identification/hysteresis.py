@@ -36,7 +36,7 @@ from typing import Any
 import numpy as np
 from scipy.ndimage import uniform_filter1d
 
-from plant.interface import Bench, Engagement
+from plant.interface import Bench, Engagement, declared_command_range
 
 log = logging.getLogger("identification")
 
@@ -136,8 +136,19 @@ def triangle_command(vertices_a: list[float], rate_a_per_s: float, sample_time_s
     """
     if not rate_a_per_s > 0 or not math.isfinite(rate_a_per_s):
         raise ValueError(f"rate_a_per_s must be a positive number, got {rate_a_per_s!r}")
+    if not (sample_time_s > 0 and math.isfinite(sample_time_s)):
+        raise ValueError(f"sample_time_s must be a positive number, got {sample_time_s!r}")
+    if not (dwell_s >= 0 and math.isfinite(dwell_s)):
+        raise ValueError(f"dwell_s must be a number >= 0, got {dwell_s!r}")
     if len(vertices_a) < 2:
         raise ValueError("a triangle command needs at least two vertices")
+    if not all(math.isfinite(v) for v in vertices_a):
+        raise ValueError(f"the vertices must be finite currents, got {list(vertices_a)!r}")
+    span_s = dwell_s + sum(abs(b - a) for a, b in zip(vertices_a[:-1], vertices_a[1:],
+                                                         strict=True)) / rate_a_per_s
+    if span_s / sample_time_s > MAX_TEST_SAMPLES:
+        raise ValueError(f"the test would last {span_s:g} s ({span_s / sample_time_s:.3g} "
+                         f"samples, more than {MAX_TEST_SAMPLES:.0e}): a faster rate_a_per_s?")
     parts = [np.full(max(int(round(dwell_s / sample_time_s)), 1), float(vertices_a[0]))]
     sweeps = []
     pos = parts[0].size
@@ -150,6 +161,24 @@ def triangle_command(vertices_a: list[float], rate_a_per_s: float, sample_time_s
         sweeps.append(Sweep(pos, pos + n, 1 if b > a else -1, float(a), float(b)))
         pos += n
     return np.concatenate(parts), tuple(sweeps)
+
+
+MAX_TEST_SAMPLES = 1e7
+"""Most samples of one valve test (about 3 h at 1 ms; the slowest default test lasts
+minutes)."""
+
+
+def check_test_currents(bench: Bench, currents_a: Any, name: str = "valve test") -> None:
+    """``ValueError`` where a valve test's currents are not finite, are negative, or leave
+    the bench's declared current range (:func:`plant.interface.declared_command_range`):
+    no test command may leave what the actuator accepts."""
+    vals = [float(v) for v in currents_a]
+    if not all(math.isfinite(v) and v >= 0 for v in vals):
+        raise ValueError(f"{name}: the test currents must be finite and >= 0 A, got {vals!r}")
+    rng = declared_command_range(bench, "current")
+    if rng is not None and (min(vals) < rng[0] or max(vals) > rng[1]):
+        raise ValueError(f"{name}: the test currents {min(vals):g}..{max(vals):g} A leave the "
+                         f"bench's current range {rng[0]:g}..{rng[1]:g} A")
 
 
 def _engage(bench: Bench, command: np.ndarray, sample_time_s: float) -> Engagement:
@@ -169,6 +198,9 @@ def _engage(bench: Bench, command: np.ndarray, sample_time_s: float) -> Engageme
 def _measure(bench: Bench, name: str, cmd: np.ndarray, sweeps: tuple[Sweep, ...] | list[Sweep],
              rate_a_per_s: float, smoothing_s: float) -> HysteresisExperiment:
     """Engage ``cmd`` (A) and keep the measured current and pressure, raw and smoothed."""
+    if not (smoothing_s >= 0 and math.isfinite(smoothing_s)):
+        raise ValueError(f"smoothing_s must be a number >= 0, got {smoothing_s!r}")
+    check_test_currents(bench, (float(np.min(cmd)), float(np.max(cmd))), name)
     ts = float(bench.sample_time)
     m = _engage(bench, cmd, ts).measurement
     n = min(m.t.size, cmd.size)
@@ -186,6 +218,7 @@ def _measure(bench: Bench, name: str, cmd: np.ndarray, sweeps: tuple[Sweep, ...]
 
 def _run(bench: Bench, name: str, vertices: list[float], rate_a_per_s: float,
          smoothing_s: float) -> HysteresisExperiment:
+    check_test_currents(bench, vertices, name)
     cmd, sweeps = triangle_command(vertices, rate_a_per_s, float(bench.sample_time))
     return _measure(bench, name, cmd, sweeps, rate_a_per_s, smoothing_s)
 

@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 
 from plant import kernel as K
-from plant.config import BenchConfig
+from plant.config import BenchConfig, check_seed
 from plant.interface import COMMAND_KINDS, Engagement, Measurement, PressureLoop, Truth
 from plant.physics import kernel_parameters
 
@@ -23,6 +23,13 @@ log = logging.getLogger("plant")
 
 PRESSURE_COMMAND_MAX_BAR = 20.0
 """Largest pressure command accepted with ``kind="pressure"`` (the clutch range), bar."""
+
+MAX_ENGAGEMENT_S = 60.0
+"""Longest engagement simulated, s (one lasts about 1-2 s; 60 s is 460 MB of records)."""
+
+VALVE_TEST_MAX_S = 3600.0
+"""Longest valve-only test (:meth:`SimulatedBench.engage_valve`), s: the slow triangles of
+the full characterisation last minutes."""
 
 PRESSURE_SENSOR_RANGE_BAR = (0.0, 25.0)
 """Measuring range of the pressure transducer, bar."""
@@ -59,6 +66,7 @@ class SimulatedBench:
         if pressure_loop is not None and not isinstance(pressure_loop, PressureLoop):
             raise ValueError("pressure_loop must have reset() and step(target_bar, "
                              "measured_bar, dt_s) -> current_a")
+        seed = check_seed(seed)
         self.config = config
         self.sample_time = config.sample_time_s
         self.pressure_loop = pressure_loop
@@ -134,10 +142,11 @@ class SimulatedBench:
         Raises
         ------
         ValueError
-            For an unknown ``kind``, a NaN or out-of-range command, a bad sample time, or
-            ``kind="pressure"`` without a pressure loop.
+            For an unknown ``kind``, a NaN, complex, 2-D or out-of-range command, one longer
+            than :data:`MAX_ENGAGEMENT_S`, a bad sample time, ``kind="pressure"`` without a
+            pressure loop, or a pressure loop whose ``step`` returns no number.
         """
-        cmd, n = self._check_command(command, command_sample_time, kind)
+        cmd, n, command_sample_time = self._check_command(command, command_sample_time, kind)
         ts = self.sample_time
         target = self._on_grid(cmd, n, command_sample_time)
         state = K.initial_state(self._params)
@@ -154,6 +163,7 @@ class SimulatedBench:
             loop.reset()
             i_max = self.config.valve_current_max_a
             current = 0.0
+            bad_returns = 0
             params, mux, muy = self._params, self._mux, self._muy
             targets, noise = target.tolist(), p_noise.tolist()
             sensor = self._pressure_sample
@@ -161,10 +171,19 @@ class SimulatedBench:
             for k in range(n):
                 p_k = sensor(float(out[k, K.O_PSENS]), noise[k])
                 p_meas[k] = p_k
-                c = float(loop.step(targets[k], p_k, ts))
+                raw = loop.step(targets[k], p_k, ts)
+                try:
+                    c = float(raw)
+                except (TypeError, ValueError):
+                    raise ValueError(f"the pressure loop {type(loop).__name__}.step returned "
+                                     f"{raw!r} at t={k * ts:.3f} s: not a current in A"
+                                     ) from None
                 if not math.isfinite(c):
-                    log.warning("pressure loop returned %r at t=%.3f s; holding %.3f A",
-                                c, k * ts, current)
+                    bad_returns += 1
+                    if bad_returns == 1:  # once per engagement, not 1000 lines a second
+                        log.warning("pressure loop returned %r at t=%.3f s; holding %.3f A "
+                                    "(and at every later such sample of this engagement)",
+                                    c, k * ts, current)
                 else:
                     current = min(max(c, 0.0), i_max)
                 if k + 1 < n:  # the state at the next sample instant, recorded
@@ -204,7 +223,8 @@ class SimulatedBench:
         ValueError
             As :meth:`engage` for a bad command or sample time.
         """
-        cmd, n = self._check_command(command, command_sample_time, "current")
+        cmd, n, command_sample_time = self._check_command(
+            command, command_sample_time, "current", max_s=VALVE_TEST_MAX_S)
         ts = self.sample_time
         target = self._on_grid(cmd, n, command_sample_time)
         if self._hydraulics is None:
@@ -228,9 +248,15 @@ class SimulatedBench:
                           info={"config": cfg, "seed": self.seed, "valve_only": True})
 
     # ------------------------------------------------------------------------------
-    def _check_command(self, command, command_sample_time, kind) -> tuple[np.ndarray, int]:
+    def _check_command(self, command, command_sample_time, kind, max_s: float = MAX_ENGAGEMENT_S
+                       ) -> tuple[np.ndarray, int, float]:
+        """The command as a float array, its length on the bench's grid and its sample time
+        (s); ValueError for anything :meth:`engage` refuses."""
         if kind not in COMMAND_KINDS:
             raise ValueError(f"kind must be one of {COMMAND_KINDS}, got {kind!r}")
+        if isinstance(command_sample_time, bool | str | bytes):
+            raise ValueError(
+                f"command_sample_time must be a number, got {command_sample_time!r}")
         try:
             ts_cmd = float(command_sample_time)
         except (TypeError, ValueError):
@@ -239,12 +265,16 @@ class SimulatedBench:
         if not math.isfinite(ts_cmd) or ts_cmd < self.sample_time * (1 - 1e-9):
             raise ValueError(f"command_sample_time must be >= the bench sample time "
                              f"{self.sample_time} s, got {command_sample_time!r}")
-        try:
-            cmd = np.asarray(command, dtype=float).ravel()
-        except (TypeError, ValueError):
-            raise ValueError("command must be an array of numbers") from None
+        raw = np.asarray(command)
+        if raw.dtype.kind not in "biuf" or sum(d > 1 for d in raw.shape) > 1:
+            raise ValueError(f"command must be one column of real numbers, got "
+                             f"{raw.dtype} data of shape {raw.shape}")
+        cmd = raw.astype(float).ravel()
         if cmd.size == 0:
             raise ValueError("command is empty")
+        if cmd.size * ts_cmd > max_s:
+            raise ValueError(f"the command lasts {cmd.size * ts_cmd:g} s, more than "
+                             f"{max_s:g} s")
         if not np.all(np.isfinite(cmd)):
             raise ValueError(f"command contains NaN or inf (first at index "
                              f"{int(np.flatnonzero(~np.isfinite(cmd))[0])})")
@@ -258,7 +288,7 @@ class SimulatedBench:
             bad = cmd[(cmd < 0.0) | (cmd > hi + 1e-12)][0]
             raise ValueError(f"command out of range: {bad!r} {unit} not within 0..{hi} {unit}")
         n = int(round(cmd.size * ts_cmd / self.sample_time))
-        return cmd, max(n, 1)
+        return cmd, max(n, 1), ts_cmd
 
     def _pressure_sample(self, p_pa: float, noise_bar: float) -> float:
         """:meth:`_pressure_sensor` of one sample in Python floats, bit for bit (the

@@ -48,9 +48,12 @@ from __future__ import annotations
 import dataclasses
 import math
 import tomllib
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
+
+import numpy as np
 
 
 def _p(default: Any, unit: str, source: str, doc: str) -> Any:
@@ -290,6 +293,13 @@ class BenchConfig:
         10, "-", "DES", "Integrator sub-steps per sensor sample (0.1 ms at 1 kHz).")
 
     def __post_init__(self) -> None:
+        for f in dataclasses.fields(self):  # numpy scalars and lists: plain Python values
+            v = getattr(self, f.name)
+            if isinstance(v, np.generic) and not isinstance(v, np.bool_):
+                object.__setattr__(self, f.name, v.item())
+            elif f.name in _TUPLE_FIELDS and isinstance(v, list | np.ndarray):
+                object.__setattr__(self, f.name, tuple(
+                    x.item() if isinstance(x, np.generic) else x for x in v))
         for name in _INT_FIELDS:  # 4096.0 from a file is the integer 4096 (else refused)
             v = getattr(self, name)
             if isinstance(v, float) and v.is_integer():
@@ -311,6 +321,10 @@ class BenchConfig:
     @classmethod
     def from_dict(cls, values: dict[str, Any]) -> BenchConfig:
         """Build from a dict, e.g. parsed TOML; unknown keys raise ``ValueError``."""
+        if not isinstance(values, Mapping) or not all(isinstance(k, str) for k in values):
+            what = ("a dict with keys that are not text" if isinstance(values, Mapping)
+                    else f"a {type(values).__name__}")
+            raise ValueError(f"a bench configuration is a dict of field names, got {what}")
         return cls().replace(**_coerce(values))
 
     @classmethod
@@ -367,6 +381,16 @@ def _coerce(values: dict[str, Any]) -> dict[str, Any]:
             v = math.inf
         out[k] = v
     return out
+
+
+def check_seed(seed: Any, name: str = "seed") -> int:
+    """``seed`` as a non-negative Python int, else ``ValueError`` naming ``name``: a bool,
+    None (numpy would draw from the OS entropy: not reproducible), a float or a text is
+    refused."""
+    if isinstance(seed, bool | np.bool_) or not isinstance(seed, int | np.integer) or seed < 0:
+        raise ValueError(f"{name} must be an integer >= 0 (the same seed gives the same "
+                         f"numbers), got {seed!r}")
+    return int(seed)
 
 
 def _is_number(v: Any) -> bool:

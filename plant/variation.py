@@ -82,6 +82,11 @@ def random_overrides(seed: int, base: BenchConfig | None = None,
     """
     import numpy as np
 
+    from plant.config import check_seed
+
+    seed = check_seed(seed)
+    if base is not None and not isinstance(base, BenchConfig):
+        raise ValueError(f"base must be a BenchConfig, got {type(base).__name__}")
     base = base or BenchConfig()
     if spreads is None:
         spreads = {**VARIATION_SPREADS, DRIVELINE_KEY: DRIVELINE_SPREADS}

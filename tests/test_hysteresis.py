@@ -278,3 +278,33 @@ def test_quick_characterisation_agrees_with_the_full_one_on_the_simulated_valve(
     n_quick = quick.experiment_2.t.size + quick.experiment_3.t.size
     n_full = full.experiment_1.t.size + full.experiment_2.t.size + full.experiment_3.t.size
     assert n_quick < 0.12 * n_full
+
+
+def test_valve_tests_stay_within_the_bench_current_range():
+    """A test current beyond the bench's declared range (50 A against 1.2 A), NaN, a
+    negative smoothing or a zero sample time is refused before the bench is engaged."""
+    from identification.hysteresis import characterise_valve, triangle_command
+    from identification.hysteresis_quick import characterise_valve_quick
+
+    class Counting:
+        def __init__(self):
+            self.b, self.calls = make_bench(), 0
+            self.sample_time, self.command_range = self.b.sample_time, self.b.command_range
+
+        def engage(self, command, command_sample_time, *, kind):
+            self.calls += 1
+            return self.b.engage(command, command_sample_time, kind=kind)
+
+    bench = Counting()
+    for kw, match in ((dict(peaks_a=(50.0,)), "leave the bench's current range 0..1.2 A"),
+                      (dict(peaks_a=(float("nan"),)), "finite and >= 0"),
+                      (dict(smoothing_s=-1.0), "smoothing_s")):
+        with pytest.raises(ValueError, match=match):
+            characterise_valve(bench, **kw)
+    with pytest.raises(ValueError, match="leave the bench's current range"):
+        characterise_valve_quick(bench, peaks_a=(0.8, 5.0))
+    assert bench.calls == 0
+    with pytest.raises(ValueError, match="sample_time_s"):
+        triangle_command([0.0, 1.0], 0.02, 0.0)
+    with pytest.raises(ValueError, match="would last"):
+        triangle_command([0.0, 1.0], 1e-12, 0.001)

@@ -346,3 +346,61 @@ def test_the_bench_family_and_integral_floats_pass_the_range_checks():
     assert cfg.encoder_counts_per_rev == 4096 and isinstance(cfg.encoder_counts_per_rev, int)
     with pytest.raises(ValueError, match="encoder_counts_per_rev"):
         BenchConfig().replace(encoder_counts_per_rev=4096.5)
+
+
+# --- bad input through the Python API (found by a round of adversarial snippets) ----------
+@pytest.mark.parametrize(("command", "cst", "match"), [
+    (np.c_[np.full(150, 0.6), np.full(150, 0.6)], 0.01, "one column of real numbers"),
+    (np.full(150, 0.6 + 0.1j), 0.01, "one column of real numbers"),
+    (["0.6"] * 150, 0.01, "one column of real numbers"),
+    (np.full(150, 0.6), "0.01", "command_sample_time must be a number"),
+    (np.full(150, 0.6), True, "command_sample_time must be a number"),
+    (np.full(10**5, 0.6), 0.001, "lasts 100 s, more than 60 s"),
+])
+def test_engage_refuses_what_is_not_a_command(command, cst, match):
+    with pytest.raises(ValueError, match=match):
+        make_bench().engage(command, cst, kind="current")
+
+
+def test_a_column_command_is_a_command():
+    b = make_bench(seed=3)
+    a = b.engage(np.full((150, 1), 0.6), 0.01, kind="current")
+    b = make_bench(seed=3).engage(np.full(150, 0.6), 0.01, kind="current")
+    np.testing.assert_array_equal(a.measurement.pressure_bar, b.measurement.pressure_bar)
+
+
+def test_a_pressure_loop_that_returns_no_number(caplog):
+    class Loop:
+        def __init__(self, value):
+            self.value = value
+
+        def reset(self):
+            pass
+
+        def step(self, target_bar, measured_bar, dt_s):
+            return self.value
+
+    with pytest.raises(ValueError, match="Loop.step returned 'abc'"):
+        make_bench(pressure_loop=Loop("abc")).engage(np.full(50, 5.0), 0.01, kind="pressure")
+    with caplog.at_level("WARNING", logger="plant"):
+        e = make_bench(pressure_loop=Loop(float("nan"))).engage(np.full(50, 5.0), 0.01,
+                                                                 kind="pressure")
+    assert len([r for r in caplog.records if "pressure loop returned" in r.message]) == 1
+    assert np.all(np.isfinite(e.measurement.current_a))
+
+
+@pytest.mark.parametrize("seed", [-1, None, True, 1.5, "3"])
+def test_a_seed_is_a_non_negative_integer(seed):
+    with pytest.raises(ValueError, match="seed must be an integer >= 0"):
+        random_config(seed)
+    with pytest.raises(ValueError, match="seed must be an integer >= 0"):
+        make_bench(seed=seed)
+
+
+def test_numpy_scalars_and_lists_are_bench_values():
+    cfg = BenchConfig(temperature_c=np.int64(40), friction_mu=list(BenchConfig().friction_mu))
+    assert cfg == BenchConfig() and type(cfg.temperature_c) is int
+    assert random_config(np.int64(7)) == random_config(7)
+    for bad in ([1, 2], None, {1: 3}):
+        with pytest.raises(ValueError, match="dict of field names"):
+            BenchConfig.from_dict(bad)  # type: ignore[arg-type]
