@@ -13,7 +13,11 @@ from experiments.plots import plot_engagement
 from experiments.profiles import fill_ramp_profile, load_profile, step_profile
 from experiments.results import engagement_arrays, save_csv, save_json, save_npz
 from plant import make_bench
-from plant.bench import MAX_ENGAGEMENT_S, PRESSURE_COMMAND_MAX_BAR
+from plant.bench import PRESSURE_COMMAND_MAX_BAR
+
+MAX_ENGAGEMENT_S = 60.0
+"""Longest engagement ``clutch-ilc engage`` runs (command samples x ``--command-sample-time``),
+s: the bench records 1000 samples a second of it; an engagement is over in about 2 s."""
 
 
 def _check_command(command: np.ndarray, ts: float, kind: str, cfg, source: str) -> None:
@@ -69,12 +73,13 @@ def run_engage(args: argparse.Namespace) -> int:
                          f"time {cfg.sample_time_s:g} s")
     kind = "current"
     loop = None
-    if args.profile == "ramp":
-        command = fill_ramp_profile(sample_time_s=ts)
-        source = "the ramp profile"
-    elif args.profile == "step":
-        command = step_profile(sample_time_s=ts)
-        source = "the step profile"
+    if args.profile in ("ramp", "step"):
+        make = fill_ramp_profile if args.profile == "ramp" else step_profile
+        try:
+            command = make(sample_time_s=ts)
+        except ValueError as exc:  # e.g. a sample time longer than the whole profile
+            raise ValueError(f"--command-sample-time {ts:g} s: {exc}") from None
+        source = f"the {args.profile} profile"
     else:
         command = load_profile(args.file, getattr(args, "key", None))
         kind = args.kind

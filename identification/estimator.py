@@ -87,13 +87,17 @@ from scipy import linalg, signal
 
 from . import estimator_state
 from .oe_model import (
+    MAX_DELAY,
+    MAX_ORDER,
     POLE_MARGIN,
     ArrayLike,
     OutputErrorModel,
     _as_1d_finite,
     _past,
     filter_coefficients,
+    finite_real,
     initial_state,
+    integer_in,
     nrmse_fit,
     poles_within,
     stabilized_f,
@@ -179,20 +183,26 @@ class BatchRecursiveOE:
         tol: float = 1e-10,
         min_samples: int | None = None,
     ) -> None:
-        for name, val, low in (("nb", nb, 1), ("nf", nf, 0), ("nk", nk, 0), ("passes", passes, 1)):
-            if isinstance(val, bool) or int(val) != val or val < low:
-                raise ValueError(f"{name} must be an integer >= {low}, got {val!r}")
-        self.nb, self.nf, self.nk = int(nb), int(nf), int(nk)
+        self.nb = integer_in(nb, "nb", 1, MAX_ORDER)
+        self.nf = integer_in(nf, "nf", 0, MAX_ORDER)
+        self.nk = integer_in(nk, "nk", 0, MAX_DELAY)
+        passes = integer_in(passes, "passes", 1, 100_000)
+        forgetting = finite_real(forgetting, "forgetting")
         if not (0.0 < forgetting <= 1.0):
             raise ValueError(f"forgetting must be in (0, 1], got {forgetting!r}")
+        stability_radius = finite_real(stability_radius, "stability_radius")
         if not (0.0 < stability_radius < 1.0):
             raise ValueError(f"stability_radius must be in (0, 1), got {stability_radius!r}")
         if offset not in ("fixed", "input", "output"):
             raise ValueError(f"offset must be 'fixed', 'input' or 'output', got {offset!r}")
-        if not (np.isfinite(sample_time_s) and sample_time_s > 0):
+        sample_time_s = finite_real(sample_time_s, "sample_time_s")
+        if not sample_time_s > 0:
             raise ValueError(f"sample_time_s must be positive and finite, got {sample_time_s!r}")
+        tol = finite_real(tol, "tol")
         if not (tol >= 0):
             raise ValueError(f"tol must be >= 0, got {tol!r}")
+        if min_samples is not None:
+            min_samples = integer_in(min_samples, "min_samples", 1, 10**9)
         self.sample_time_s = float(sample_time_s)
         self.forgetting = float(forgetting)
         self.passes = int(passes)

@@ -130,6 +130,39 @@ this close counts as outside, so a model that passes has ``max |poles| <= radius
 ``np.roots`` too."""
 
 
+MAX_ORDER = 1000
+"""Most coefficients of ``b`` or ``f`` of a model or an estimator (a clutch model has 3;
+beyond this every simulation is a matter of minutes)."""
+MAX_DELAY = 10_000
+"""Largest delay ``nk``, samples."""
+
+
+def integer_in(value: Any, name: str, low: int, high: int) -> int:
+    """``value`` as an int in ``[low, high]`` (an integral float such as 3.0 too), else
+    ``ValueError`` naming ``name``; a bool, a text or None is refused."""
+    ok = not isinstance(value, bool | str | bytes) and value is not None
+    try:
+        v = int(value) if ok else None
+        ok = ok and v == value
+    except (TypeError, ValueError, OverflowError):
+        ok = False
+    if not ok or not low <= v <= high:  # type: ignore[operator]
+        raise ValueError(f"{name} must be an integer in [{low}, {high}], got {value!r}")
+    return int(v)  # type: ignore[arg-type]
+
+
+def finite_real(value: Any, name: str) -> float:
+    """``value`` as a finite float, else ``ValueError`` naming ``name`` (a bool, a text or
+    None is refused)."""
+    try:
+        v = float(value) if not isinstance(value, bool | str | bytes) else math.nan
+    except (TypeError, ValueError):
+        v = math.nan
+    if not math.isfinite(v):
+        raise ValueError(f"{name} must be a finite number, got {value!r}")
+    return v
+
+
 def poles_within(f: ArrayLike, radius: float = 1.0) -> bool:
     """Whether every root of ``z^n + f[0] z^(n-1) + ... + f[n-1]`` (the poles of ``1 / F``)
     lies strictly inside ``|z| < radius``, without computing the roots.
@@ -303,15 +336,26 @@ class OutputErrorModel:
         u_offset: float = 0.0,
         y_offset: float = 0.0,
     ) -> None:
-        b_arr = _as_1d_finite(np.asarray(b, dtype=float).reshape(-1), "b")
-        f_arr = _as_1d_finite(np.asarray(f, dtype=float).reshape(-1), "f", allow_empty=True)
-        if isinstance(nk, bool) or int(nk) != nk or nk < 0:
-            raise ValueError(f"nk must be a non-negative integer, got {nk!r}")
-        if not (np.isfinite(sample_time_s) and sample_time_s > 0):
+        arrays = []
+        for name, v in (("b", b), ("f", f)):
+            try:
+                arr = np.array(v, dtype=float)  # a copy: the caller's array may change
+            except (TypeError, ValueError):
+                raise ValueError(f"{name} must be numbers, got {v!r}") from None
+            if arr.ndim > 1:
+                raise ValueError(f"{name} must be 1-D, got shape {arr.shape}")
+            arrays.append(arr.reshape(-1))
+        b_arr = _as_1d_finite(arrays[0], "b")
+        f_arr = _as_1d_finite(arrays[1], "f", allow_empty=True)
+        for name, arr in (("b", b_arr), ("f", f_arr)):
+            if arr.size > MAX_ORDER:
+                raise ValueError(f"{name} has {arr.size} coefficients, more than {MAX_ORDER}")
+        nk = integer_in(nk, "nk", 0, MAX_DELAY)
+        sample_time_s = finite_real(sample_time_s, "sample_time_s")
+        if not sample_time_s > 0:
             raise ValueError(f"sample_time_s must be positive and finite, got {sample_time_s!r}")
-        for name, val in (("u_offset", u_offset), ("y_offset", y_offset)):
-            if not np.isfinite(val):
-                raise ValueError(f"{name} must be finite, got {val!r}")
+        u_offset = finite_real(u_offset, "u_offset")
+        y_offset = finite_real(y_offset, "y_offset")
         b_arr.setflags(write=False)
         f_arr.setflags(write=False)
         self._b = b_arr

@@ -33,6 +33,10 @@ def _positive(obj: object, *names: str, strict: bool = True) -> None:
               "a number > 0" if strict else "a number >= 0")
 
 
+FEEDFORWARD_MAX_S = 60.0
+"""Longest feed-forward profile, s (an engagement lasts about 1-2 s)."""
+
+
 @dataclass(frozen=True)
 class FeedforwardProfile:
     """The plain command of the first (identification) engagement.
@@ -58,15 +62,24 @@ class FeedforwardProfile:
                            for s in segs):
             raise ValueError("FeedforwardProfile.segments must be (start, end, duration_s "
                              f">= 0) triples, got {self.segments!r}")
+        total = sum(s[2] for s in segs)
+        if not 0.0 < total <= FEEDFORWARD_MAX_S:
+            raise ValueError(f"FeedforwardProfile lasts {total:g} s; it must last more than 0 "
+                             f"and at most {FEEDFORWARD_MAX_S:g} s")
         object.__setattr__(self, "segments", segs)
 
     def command(self, sample_time_s: float) -> np.ndarray:
-        """The profile sampled at ``sample_time_s``, command units."""
+        """The profile sampled at ``sample_time_s``, command units (at least one sample)."""
+        if not (math.isfinite(sample_time_s) and sample_time_s > 0):
+            raise ValueError(f"sample_time_s must be a positive number, got {sample_time_s!r}")
         parts = []
         for a, b, d in self.segments:
             n = int(round(d / sample_time_s))
             parts.append(np.linspace(a, b, n) if a != b else np.full(n, a))
-        return np.concatenate(parts)
+        out = np.concatenate(parts)
+        if out.size == 0:
+            raise ValueError(f"the profile is shorter than one sample of {sample_time_s:g} s")
+        return out
 
 
 @dataclass(frozen=True)

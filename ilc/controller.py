@@ -531,6 +531,9 @@ class LearningController:
         measurement : Measurement
             What the sensors saw (nothing else reaches the controller).
         """
+        if not isinstance(plan, Plan):
+            raise ValueError(f"learn() needs the Plan whose command was applied (from plan() "
+                             f"or feedforward_plan()), got {type(plan).__name__}")
         ts = self.sample_time_s
         check = check_measurement(measurement, command=plan.command, command_sample_time_s=ts,
                                   command_kind=self.config.command_kind,
@@ -833,9 +836,19 @@ class LearningController:
                                                       ctl.config.lp.sddot_max_per_s2))
             gs = state.get("gamma_signs", [0, 0])
             ctl._gamma_signs = (int(gs[0]), int(gs[1]))
-        except (KeyError, TypeError, IndexError) as exc:
+            ctl.lp_spec()  # the LP the state asks for must be one (N, the slip bound)
+        except (KeyError, TypeError, IndexError, AttributeError) as exc:
             raise ValueError(f"incomplete learning-controller state: {exc!r}") from None
+        except ValueError as exc:
+            raise ValueError(f"unusable learning-controller state: {exc}") from None
         if not (math.isfinite(ctl.gamma) and ctl.gamma > 0 and math.isfinite(ctl.p1_bar)):
             raise ValueError(f"learning-controller state with gamma={ctl.gamma!r}, "
                              f"p1_bar={ctl.p1_bar!r}")
+        fp = ctl._feasible_params
+        if fp is not None and not (math.isfinite(fp[0]) and fp[0] > 0 and math.isfinite(fp[1])):
+            raise ValueError(f"learning-controller state with feasible_params={list(fp)!r}")
+        lf = ctl.last_feasible
+        if lf is not None and lf.command is not None and not np.all(np.isfinite(lf.command)):
+            raise ValueError("learning-controller state whose last feasible command is not "
+                             "finite")
         return ctl

@@ -55,7 +55,8 @@ Tests, in this order (each sees the repairs of the ones before):
    (hub) speed above the input (drum) speed by more than ``overspeed_max_fraction`` (a
    clutch can only drag its hub up to the drum's speed; rpm read as rad/s is 9.5 times
    it), or a speed below ``-dropout_far_rad_s`` (a reversed sensor), for longer than
-   ``scale_max_s``. Refused.
+   ``scale_max_s``; or an input speed that never reaches ``dropout_far_rad_s`` (a dead
+   sensor or harness: every channel 0). Refused.
 
 Temperature is checked for NaN and spikes only; time stamps must be valid (ValueError).
 
@@ -656,6 +657,11 @@ class _Checker:
     def scale(self) -> None:
         lim = self.lim
         w_in, w_out = self.x["speed_in_rad_s"], self.x["speed_out_rad_s"]
+        if np.all(np.abs(w_in) < lim.dropout_far_rad_s):
+            self.add("speed_in_rad_s", "scale", 0, self.n, "refused",
+                     f"below {lim.dropout_far_rad_s:g} rad/s throughout: a clutch engages "
+                     "a turning drum (a dead sensor or harness?)")
+            return
         longest = self.s(lim.scale_max_s)
         over = (w_in >= lim.dropout_far_rad_s) & (
             w_out > (1.0 + lim.overspeed_max_fraction) * w_in)
@@ -750,7 +756,8 @@ def check_measurement(m: Measurement, *, command: np.ndarray | None = None,
     ------
     ValueError
         For a measurement that is not one (channels of different lengths, fewer than
-        ``limits.min_samples`` samples, bad time stamps) or a bad command.
+        ``limits.min_samples`` samples, bad time stamps), a bad command, or a record
+        shorter than the command (another engagement's, or another time base).
     """
     arrays = _validate(m)
     if not all(type(getattr(m, k)) is np.ndarray and getattr(m, k).dtype == np.float64
@@ -765,6 +772,11 @@ def check_measurement(m: Measurement, *, command: np.ndarray | None = None,
         raise ValueError("previous must be a Measurement or None")
     ts = float(m.t[1] - m.t[0])
     u = _command_on_grid(command, command_sample_time_s, n, ts)
+    if u is not None:
+        span = np.asarray(command).size * float(command_sample_time_s)
+        if n * ts < span - 1.5 * ts:
+            raise ValueError(f"the record spans {n * ts:g} s, the command {span:g} s: the "
+                             "measurement is not of this command (or not on its time base)")
     c = _Checker(m, u, command_kind, previous, limits)
     for ch in CHANNELS:
         c.nan(ch)

@@ -24,8 +24,9 @@ log = logging.getLogger("plant")
 PRESSURE_COMMAND_MAX_BAR = 20.0
 """Largest pressure command accepted with ``kind="pressure"`` (the clutch range), bar."""
 
-MAX_ENGAGEMENT_S = 60.0
-"""Longest engagement simulated, s (one lasts about 1-2 s; 60 s is 460 MB of records)."""
+MAX_ENGAGEMENT_S = 600.0
+"""Longest engagement simulated, s: an engagement lasts 1-2 s, the closed-loop valve tests
+(``clutch-ilc valve``) a few minutes; ten minutes is a few hundred MB of records."""
 
 VALVE_TEST_MAX_S = 3600.0
 """Longest valve-only test (:meth:`SimulatedBench.engage_valve`), s: the slow triangles of

@@ -355,7 +355,7 @@ def test_the_bench_family_and_integral_floats_pass_the_range_checks():
     (["0.6"] * 150, 0.01, "one column of real numbers"),
     (np.full(150, 0.6), "0.01", "command_sample_time must be a number"),
     (np.full(150, 0.6), True, "command_sample_time must be a number"),
-    (np.full(10**5, 0.6), 0.001, "lasts 100 s, more than 60 s"),
+    (np.full(10**6, 0.6), 0.001, "lasts 1000 s, more than 600 s"),
 ])
 def test_engage_refuses_what_is_not_a_command(command, cst, match):
     with pytest.raises(ValueError, match=match):

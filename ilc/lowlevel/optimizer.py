@@ -328,8 +328,10 @@ class LowLevelOptimizer:
         except Refused as exc:
             return LowLevelResult(status=exc.status, message=str(exc),
                                   solve_time_s=time.perf_counter() - t0, **base)
-        if k1 is not None and not k1 > self.spec.n_contact:
-            raise ValueError(f"k1 ({k1}) must exceed n_contact ({self.spec.n_contact})")
+        if k1 is not None and (isinstance(k1, bool) or not isinstance(k1, int | np.integer)
+                               or not self.spec.n_contact < k1 <= self.spec.k1_max):
+            raise ValueError(f"k1 must be an integer in ({self.spec.n_contact}, "
+                             f"{self.spec.k1_max}] (n_contact, k1_max], got {k1!r}")
         log: list[CandidateLog] = []
         outcomes: dict[int, LPOutcome] = {}
 

@@ -179,6 +179,8 @@ class LPSpec:
                      "sddot_max_per_s2"):
             _check(self, name, _number(getattr(self, name)) and getattr(self, name) > 0,
                    "a number > 0")
+        _check(self, "sample_time_s", 1e-4 <= self.sample_time_s <= 1.0,
+               "in [0.0001, 1] s (the command's and the models' sample time)")
         for name in ("epsilon_per_s", "beta"):
             _check(self, name, _number(getattr(self, name)) and getattr(self, name) >= 0,
                    "a number >= 0")

@@ -1,0 +1,140 @@
+"""Bad input through the Python API of ilc and identification: a clear ValueError naming the
+argument, never an obscure exception, a hang, or a state that poisons later plans.
+
+Each case was found by a round of adversarial snippets against the public API (the layers a
+user calls when writing the loop by hand); the test fails on the code before the fix.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+
+import numpy as np
+import pytest
+
+from identification import BatchRecursiveOE, OutputErrorModel
+from ilc import FeedforwardProfile
+from ilc.controller import LearningController
+from ilc.lowlevel import LPSpec
+from ilc.plausibility import check_measurement
+from plant.interface import Measurement
+
+
+@pytest.fixture(scope="module")
+def started():
+    """A controller after its feed-forward engagement and its first plan, and that
+    engagement."""
+    from experiments.campaign import simulated_bench
+    from plant import BenchConfig
+
+    ctl = LearningController()
+    plan = ctl.feedforward_plan()
+    bench = simulated_bench(BenchConfig(), seed=0)
+    e = bench.engage(plan.command, ctl.sample_time_s, kind="pressure")
+    ctl.initialise(plan, e.measurement)
+    assert not ctl.plan().fallback and ctl.last_feasible is not None
+    return ctl, plan, e
+
+
+def test_learn_needs_the_plan(started):
+    ctl, _, e = started
+    for bad in (None, np.zeros(10)):
+        with pytest.raises(ValueError, match="learn\\(\\) needs the Plan"):
+            ctl.learn(bad, e.measurement)  # type: ignore[arg-type]
+
+
+@pytest.mark.parametrize(("change", "match"), [
+    (lambda s: s.update(ramp_samples=-5), "n_contact"),
+    (lambda s: s.update(ramp_samples=10**6), "k1_min"),
+    (lambda s: s.update(feasible_params=[float("nan"), float("nan")]), "feasible_params"),
+    (lambda s: s.update(inactive=[1, 2]), "incomplete"),
+    (lambda s: s["last_feasible"].update(
+        command=[float("nan")] * len(s["last_feasible"]["command"])), "not finite"),
+])
+def test_a_state_that_would_poison_later_plans_is_refused(started, change, match):
+    ctl, _, _ = started
+    state = copy.deepcopy(ctl.state_dict())
+    change(state)
+    with pytest.raises(ValueError, match=match):
+        LearningController.from_state_dict(state)
+
+
+def test_the_optimizer_solves_only_k1_in_its_bracket(started):
+    ctl, _, _ = started
+    spec = ctl.optimizer.spec
+    for k1 in (spec.k1_max + 1, 10**6, "x", True):
+        with pytest.raises(ValueError, match="k1 must be an integer in"):
+            ctl.optimizer.solve(ctl.bank.models, ctl.gamma, ctl.p1_bar, k1=k1)
+
+
+def test_feedforward_and_lp_sample_times_are_bounded():
+    with pytest.raises(ValueError, match="lasts 0 s"):
+        FeedforwardProfile(segments=((1.0, 1.0, 0.0),))
+    with pytest.raises(ValueError, match="at most 60 s"):
+        FeedforwardProfile(segments=((1.0, 1.0, 1e9),))
+    with pytest.raises(ValueError, match="shorter than one sample"):
+        FeedforwardProfile(segments=((1.0, 1.0, 0.01),)).command(1.0)
+    for ts in (1e-9, 10.0):
+        with pytest.raises(ValueError, match="sample_time_s"):
+            LPSpec(sample_time_s=ts)
+
+
+def _record(n: int = 300, **over) -> Measurement:
+    base = dict(t=np.arange(n) * 0.001, current_a=np.zeros(n), pressure_bar=np.zeros(n),
+                speed_in_rad_s=np.full(n, 100.0), speed_out_rad_s=np.zeros(n),
+                temperature_c=np.full(n, 40.0))
+    return Measurement(**{**base, **over})
+
+
+def test_a_dead_harness_and_a_record_of_another_command_are_not_learnt_from():
+    dead = _record(speed_in_rad_s=np.zeros(300))
+    report = check_measurement(dead, command=np.full(30, 0.6), command_sample_time_s=0.01,
+                               command_kind="current")
+    assert report.refused and "dead sensor" in report.summary()
+    with pytest.raises(ValueError, match="the record spans 0.3 s, the command 3 s"):
+        check_measurement(_record(), command=np.full(300, 0.6), command_sample_time_s=0.01)
+    assert check_measurement(_record(), command=np.full(30, 0.6),
+                             command_sample_time_s=0.01).verdict == "ok"
+
+
+@pytest.mark.parametrize(("kwargs", "match"), [
+    (dict(b=[[0.1, 0.2], [0.3, 0.4]], f=[-0.5]), "b must be 1-D"),
+    (dict(b=["x"], f=[-0.5]), "b must be numbers"),
+    (dict(b=[0.1], f=[-0.5], nk=10**9), "nk must be an integer in \\[0, 10000\\]"),
+    (dict(b=[0.1], f=[-0.5], nk="x"), "nk must be an integer"),
+    (dict(b=[0.1], f=[-0.5], nk=None), "nk must be an integer"),
+    (dict(b=[0.1], f=[0.0] * 1001), "f has 1001 coefficients"),
+    (dict(b=[0.1], f=[-0.5], sample_time_s="x"), "sample_time_s must be a finite number"),
+    (dict(b=[0.1], f=[-0.5], u_offset=None), "u_offset must be a finite number"),
+])
+def test_a_model_names_what_is_wrong(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        OutputErrorModel(**kwargs)
+
+
+def test_a_model_keeps_its_own_copy_and_a_scalar_numerator():
+    b = np.array([0.1, 0.2])
+    m = OutputErrorModel(b, [-0.5], 1)
+    b[0] = 9.0
+    assert m.b[0] == 0.1
+    assert OutputErrorModel(0.5, [], 0).b.tolist() == [0.5]
+
+
+@pytest.mark.parametrize(("kwargs", "match"), [
+    (dict(nb=10**6, nf=3, nk=1), "nb must be an integer in \\[1, 1000\\]"),
+    (dict(nb=3, nf=3, nk=1, forgetting="x"), "forgetting must be a finite number"),
+    (dict(nb=3, nf=3, nk=1, sample_time_s=None), "sample_time_s must be a finite number"),
+    (dict(nb=None, nf=3, nk=1), "nb must be an integer"),
+    (dict(nb=3, nf=3, nk=1, min_samples="x"), "min_samples must be an integer"),
+])
+def test_an_estimator_names_what_is_wrong(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        BatchRecursiveOE(**kwargs)
+
+
+def test_the_models_of_a_started_controller_are_unchanged_by_a_refused_state(started):
+    ctl, _, _ = started
+    fresh = LearningController.from_state_dict(copy.deepcopy(ctl.state_dict()))
+    assert dataclasses.asdict(fresh.config) == dataclasses.asdict(ctl.config)
+    assert fresh.gamma == ctl.gamma and fresh.p1_bar == ctl.p1_bar
