@@ -313,7 +313,9 @@ class LearningController:
         the controller (:meth:`plan`).
         """
         lp = self.config.lp
-        if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
+        if not all(isinstance(v, int | float | np.integer | np.floating)
+                   and not isinstance(v, bool) for v in (lo, hi)) \
+                or not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
             raise ValueError(f"command range must be (low, high) with low < high, got "
                              f"({lo!r}, {hi!r})")
         ff = self.config.feedforward.command(self.sample_time_s)

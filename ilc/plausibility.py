@@ -686,10 +686,11 @@ class _Checker:
 def _validate(m: Measurement) -> dict[str, np.ndarray]:
     if not isinstance(m, Measurement):
         raise ValueError(f"expected a plant.interface.Measurement, got {type(m).__name__}")
-    try:
-        arrays = {f.name: np.asarray(getattr(m, f.name), dtype=float) for f in fields(m)}
-    except (TypeError, ValueError):
-        raise ValueError("measurement channels must be arrays of numbers") from None
+    raw = {f.name: np.asarray(getattr(m, f.name)) for f in fields(m)}
+    odd = [k for k, v in raw.items() if v.dtype.kind not in "biuf"]
+    if odd:
+        raise ValueError(f"measurement channels must be real numbers; not: {', '.join(odd)}")
+    arrays = {k: v.astype(float, copy=False) for k, v in raw.items()}
     bad = [k for k, v in arrays.items() if v.ndim != 1]
     if bad:
         raise ValueError(f"measurement channels must be 1-D; not: {', '.join(bad)}")
@@ -759,6 +760,8 @@ def check_measurement(m: Measurement, *, command: np.ndarray | None = None,
         ``limits.min_samples`` samples, bad time stamps), a bad command, or a record
         shorter than the command (another engagement's, or another time base).
     """
+    if not isinstance(limits, PlausibilityLimits):
+        raise ValueError(f"limits must be PlausibilityLimits, got {type(limits).__name__}")
     arrays = _validate(m)
     if not all(type(getattr(m, k)) is np.ndarray and getattr(m, k).dtype == np.float64
                for k in arrays):

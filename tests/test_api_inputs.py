@@ -138,3 +138,21 @@ def test_the_models_of_a_started_controller_are_unchanged_by_a_refused_state(sta
     fresh = LearningController.from_state_dict(copy.deepcopy(ctl.state_dict()))
     assert dataclasses.asdict(fresh.config) == dataclasses.asdict(ctl.config)
     assert fresh.gamma == ctl.gamma and fresh.p1_bar == ctl.p1_bar
+
+
+def test_small_objects_check_their_arguments():
+    from ilc.lowlevel import LowLevelOptimizer
+
+    ctl = LearningController()
+    for lo, hi in (("a", 3.0), (None, 3.0), (True, 3.0)):
+        with pytest.raises(ValueError, match="command range must be"):
+            ctl.set_command_range(lo, hi)  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match="spec must be an LPSpec"):
+        LowLevelOptimizer({})  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match="options must be SolverOptions"):
+        LowLevelOptimizer(None, "HIGHS")  # type: ignore[arg-type]
+    m = _record()
+    with pytest.raises(ValueError, match="real numbers; not: pressure_bar"):
+        check_measurement(dataclasses.replace(m, pressure_bar=m.pressure_bar + 0.1j))
+    with pytest.raises(ValueError, match="limits must be PlausibilityLimits"):
+        check_measurement(m, limits=None)  # type: ignore[arg-type]

@@ -185,6 +185,10 @@ class LowLevelOptimizer:
                  ) -> None:
         self.spec = spec if spec is not None else LPSpec()
         self.options = options if options is not None else SolverOptions()
+        if not isinstance(self.spec, LPSpec):
+            raise ValueError(f"spec must be an LPSpec, got {type(self.spec).__name__}")
+        if not isinstance(self.options, SolverOptions):
+            raise ValueError(f"options must be SolverOptions, got {type(self.options).__name__}")
         self._structures: dict[tuple, LPStructure] = {}
         self._backends: dict[tuple[str, str], object] = {}
         self._k1_previous: int | None = None
