@@ -57,6 +57,9 @@ def load_profile(path: str | Path, key: str | None = None) -> np.ndarray:
             raise ValueError(f"{path} is an .npz: name its array with --key (got {key!r}; "
                              f"it has {hint})")
     elif path.suffix.lower() == ".npy":
+        if key is not None:
+            raise ValueError(f"{path} is an .npy, a single array: --key {key} names an array "
+                             "of an .npz")
         values = load_arrays(path)[""]
     else:
         try:

@@ -89,13 +89,16 @@ def _fmt0(v: float) -> str:
 def learning_metrics(row: dict[str, str]) -> dict[str, Any]:
     """Engagement time, jerk, limit and convergence of one campaign row of ``sweep.csv``."""
     conv = _int_or_none(row.get("converged_iteration"))
+    its = _int_or_none(row.get("iterations"))
+    if conv is not None and not (conv >= 0 and (its is None or conv <= its)):
+        conv = None  # an iteration the campaign did not run (an edited table): no convergence
     if conv is not None:
         t, j = _num(row.get("converged_engagement_time_s")), _num(row.get("converged_max_abs_jerk"))
     else:
         t, j = _num(row.get("final_engagement_time_s")), _num(row.get("final_max_abs_jerk"))
     limit = _num(row.get("jerk_limit"))
     return {"engagement_time_s": t, "max_abs_jerk": j, "jerk_limit": limit,
-            "converged_iteration": conv, "iterations": _int_or_none(row.get("iterations")),
+            "converged_iteration": conv, "iterations": its,
             "jerk_ok": math.isfinite(t) and math.isfinite(j) and j <= limit,
             "status": row.get("status", "")}
 

@@ -240,6 +240,15 @@ def test_report_counts_the_plants_whose_driveline_mode_was_seen(tmp_path):
     assert "| `plant_001` | ok | - | 0.900 | 1500 | - |" in text
 
 
+def test_a_convergence_at_an_iteration_never_run_is_no_success():
+    from experiments.report import is_success
+
+    ok, = _random_rows([False])
+    assert is_success(ok)
+    for bad in ("-3", "13", "1e9"):
+        assert not is_success({**ok, "converged_iteration": bad}), bad
+
+
 def test_cli_sweep_with_baselines_report_and_figure(tmp_path, capsys):
     """The whole pipeline, tiny: one grid condition, one random plant, 5-engagement searches."""
     out = tmp_path / "sw"
