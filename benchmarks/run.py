@@ -49,7 +49,10 @@ def run_bench(args: argparse.Namespace) -> int:
     from benchmarks.simulator import run_simulator_benchmark
     from benchmarks.solver import format_table, run_solver_benchmark
 
-    repeats = 3 if args.quick else args.repeats
+    if args.quick and args.repeats is not None:
+        raise ValueError(f"--quick runs 3 repetitions; --repeats {args.repeats} asks for "
+                         "another number: give one of them")
+    repeats = 3 if args.quick else (20 if args.repeats is None else args.repeats)
     t0 = time.perf_counter()
     results: dict = {"machine": platform.platform(), "python": platform.python_version(),
                      "repeats": repeats}

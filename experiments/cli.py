@@ -289,7 +289,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("bench", help="benchmarks: solver timing, simulator and estimator speed")
     p.add_argument("--out", type=_path("--out"), required=True, help="output folder (bench.json)")
-    p.add_argument("--repeats", type=_int("--repeats", 1, 10_000), default=20,
+    p.add_argument("--repeats", type=_int("--repeats", 1, 10_000), default=None,
                    help="timed repetitions of each measurement (default 20; the campaign "
                         "benchmark at most 5)")
     p.add_argument("--quick", action="store_true", help="fewer repeats, for a smoke test")

@@ -418,6 +418,8 @@ BAD: list = [
                  id="report-baselines-csv-columns"),
     # ---- bench ----
     pytest.param(["bench"], ["--out"], id="bench-no-out"),
+    pytest.param(["bench", "--quick", "--repeats", "7", "--out", "{out}"],
+                 ["--quick runs 3 repetitions", "--repeats 7"], id="bench-quick-and-repeats"),
     pytest.param(["bench", "--repeats", "1000000000", "--out", "{out}"],
                  ["--repeats", "at most 10000"], id="bench-repeats-huge"),
     pytest.param(["bench", "--out", ""], ["--out", "''"], id="bench-out-empty"),
