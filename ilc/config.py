@@ -455,6 +455,19 @@ class ControllerConfig:
         _need(self, "p1_0_bar", _finite(self.p1_0_bar)
               and self.lp.p_lb_bar <= self.p1_0_bar <= self.lp.p_ub_bar,
               f"within the pressure bounds [{self.lp.p_lb_bar}, {self.lp.p_ub_bar}] bar")
+        lo, hi = self.laws.p1_bounds_bar
+        if not (self.lp.p_lb_bar <= lo and hi <= self.lp.p_ub_bar):
+            raise ValueError(f"LearningLaws.p1_bounds_bar {self.laws.p1_bounds_bar} must lie "
+                             f"within the LP's pressure bounds [{self.lp.p_lb_bar}, "
+                             f"{self.lp.p_ub_bar}] bar (the LP refuses a p1 outside them)")
+        if not lo <= self.p1_0_bar <= hi:
+            raise ValueError(f"ControllerConfig.p1_0_bar = {self.p1_0_bar} must lie within "
+                             f"LearningLaws.p1_bounds_bar {self.laws.p1_bounds_bar}")
+        g_lo, g_hi = self.laws.inverse_gamma_bounds
+        if not g_lo <= 1.0 / self.gamma0 <= g_hi:
+            raise ValueError(f"1 / ControllerConfig.gamma0 = {1.0 / self.gamma0:.4g} must lie "
+                             f"within LearningLaws.inverse_gamma_bounds "
+                             f"{self.laws.inverse_gamma_bounds}")
         if self.tail is not None and self.tail.level is not None \
                 and not self.lp.u_lb < self.tail.level <= self.lp.u_ub:
             raise ValueError(f"LockupTail.level must be in (u_lb, u_ub] = ({self.lp.u_lb}, "

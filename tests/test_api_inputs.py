@@ -156,3 +156,16 @@ def test_small_objects_check_their_arguments():
         check_measurement(dataclasses.replace(m, pressure_bar=m.pressure_bar + 0.1j))
     with pytest.raises(ValueError, match="limits must be PlausibilityLimits"):
         check_measurement(m, limits=None)  # type: ignore[arg-type]
+
+
+def test_a_configuration_that_contradicts_itself_is_refused():
+    from ilc import presets
+
+    cfg = presets.default("pressure")
+    with pytest.raises(ValueError, match="p1_bounds_bar .* within the LP's pressure bounds"):
+        cfg.replace(laws=dataclasses.replace(cfg.laws, p1_bounds_bar=(1.0, 50.0)))
+    with pytest.raises(ValueError, match="p1_0_bar = 6.0 must lie within"):
+        cfg.replace(laws=dataclasses.replace(cfg.laws, p1_bounds_bar=(7.0, 12.0)))
+    with pytest.raises(ValueError, match="inverse_gamma_bounds"):
+        cfg.replace(gamma0=1e6)
+    assert cfg.replace(gamma0=1.0 / 4.0).gamma0 == 0.25
