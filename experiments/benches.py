@@ -308,10 +308,10 @@ class UserBench:
         self._bench = bench
         self._meta = meta
         self.sample_time = bench.sample_time
+        self._state_warned = self._long_warned = False  # each warning once per campaign
 
     def __getattr__(self, name: str) -> Any:
-        if name.startswith("__") or name in ("_bench", "_meta", "_state_warned",
-                                             "_long_warned"):
+        if name.startswith("__") or name in ("_bench", "_meta"):
             raise AttributeError(name)
         return getattr(self._bench, name)
 
@@ -358,7 +358,7 @@ class UserBench:
             raise BenchError(f"{who}: engage() returned {t.size} samples for a "
                              f"{duration_s:g} s command; the protocol asks for {want} "
                              f"(len(command) x command_sample_time / sample_time)")
-        if t.size > want + 1 and not getattr(self, "_long_warned", False):
+        if t.size > want + 1 and not self._long_warned:
             log.warning("%s: engage() returns %d samples for a %g s command, the protocol "
                         "asks for %d: the samples after the command are kept in the "
                         "results but not learnt from", who, t.size, duration_s, want)
@@ -382,14 +382,14 @@ class UserBench:
             state = get()
             json.dumps(state, allow_nan=False)
         except Exception as exc:  # noqa: BLE001 - the user's code
-            if not getattr(self, "_state_warned", False):
+            if not self._state_warned:
                 log.warning("%s: get_state() failed (%s: %s); the checkpoint holds no bench "
                             "state, so a resumed campaign starts the bench afresh", who,
                             type(exc).__name__, _one_line(exc))
                 self._state_warned = True
             return None
         if state is not None and not isinstance(state, dict):
-            if not getattr(self, "_state_warned", False):
+            if not self._state_warned:
                 log.warning("%s: get_state() returned a %s, not a dict; the checkpoint holds "
                             "no bench state", who, type(state).__name__)
                 self._state_warned = True
@@ -485,12 +485,16 @@ def check_sample_time(bench: Bench, controller, who: str) -> None:
     """``ValueError`` naming ``who`` where the controller's model sample time is not a whole
     number of the bench's samples (the models average the sensor samples of each command
     sample): refused before the first engagement, not after it."""
+    from ilc.controller import samples_per_model_step
+
     ts, tm = float(bench.sample_time), float(controller.sample_time_s)
-    factor = int(round(tm / ts))
-    if factor < 1 or abs(factor * ts - tm) > 1e-9:
+    try:
+        samples_per_model_step(ts, tm)
+    except ValueError:
         raise ValueError(f"{who}: the bench samples every {ts:g} s, and the controller's "
                          f"command and models run every {tm:g} s, which must be a whole "
-                         f"number of the bench's samples (1 ms, 2 ms, 5 ms, 10 ms ...)")
+                         f"number of the bench's samples (1 ms, 2 ms, 5 ms, 10 ms ...)"
+                         ) from None
 
 
 def apply_command_range(bench: Bench, controller, who: str) -> None:

@@ -46,23 +46,20 @@ def _checked_header(fh, name: str, kinds: str, max_elements: int) -> None:
                          f"than the {max_elements} accepted")
 
 
-def load_arrays(source: str | Path | bytes, *, keys: Iterable[str] | None = None,
-                kinds: str = ARRAY_KINDS, max_elements: int = MAX_ARRAY_ELEMENTS,
+def load_arrays(source: str | Path | bytes, *, kinds: str = ARRAY_KINDS,
                 name: str | None = None) -> dict[str, np.ndarray]:
     """The arrays of an ``.npz`` (a path or its bytes), or of an ``.npy`` path as ``{"": a}``,
     read defensively: every header is checked (dtype kind in ``kinds``, at most
-    ``max_elements`` elements) before its data is read, pickles are never loaded, and a
-    damaged, truncated or crafted file is a ``ValueError`` naming it, not a traceback or
-    an allocation of terabytes.
+    :data:`MAX_ARRAY_ELEMENTS` elements) before its data is read, pickles are never
+    loaded, and a damaged, truncated or crafted file is a ``ValueError`` naming it, not a
+    traceback or an allocation of terabytes.
 
     Parameters
     ----------
     source : path or bytes
         The file, or the bytes of an ``.npz``.
-    keys : iterable of str, optional
-        Only these members of an ``.npz`` (missing ones are left out).
-    kinds, max_elements
-        See :data:`ARRAY_KINDS` and :data:`MAX_ARRAY_ELEMENTS`.
+    kinds : str
+        dtype kinds accepted (:data:`ARRAY_KINDS`; a file holding text adds ``"U"``).
     name : str, optional
         What the messages call the file (default: its path; for bytes, "the data").
     """
@@ -72,7 +69,7 @@ def load_arrays(source: str | Path | bytes, *, keys: Iterable[str] | None = None
 
     if name is None:
         name = "the data" if isinstance(source, bytes) else str(source)
-    want = None if keys is None else set(keys)
+    max_elements = MAX_ARRAY_ELEMENTS
     try:
         if not isinstance(source, bytes) and Path(source).suffix.lower() == ".npy":
             with open(source, "rb") as fh:
@@ -82,9 +79,9 @@ def load_arrays(source: str | Path | bytes, *, keys: Iterable[str] | None = None
         out: dict[str, np.ndarray] = {}
         with zipfile.ZipFile(io.BytesIO(source) if isinstance(source, bytes) else source) as zf:
             for info in zf.infolist():
-                key = info.filename[:-4] if info.filename.endswith(".npy") else None
-                if key is None or (want is not None and key not in want):
+                if not info.filename.endswith(".npy"):
                     continue
+                key = info.filename[:-4]
                 with zf.open(info) as fh:
                     _checked_header(fh, f"{name}[{key}]", kinds, max_elements)
                 with zf.open(info) as fh:

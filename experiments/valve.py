@@ -41,7 +41,7 @@ import numpy as np
 
 from experiments import cache as _cache
 from experiments.config import bench_from_args
-from experiments.results import _atomic_write
+from experiments.results import ARRAY_KINDS, _atomic_write, load_arrays
 from identification.hysteresis import (
     TABLES_SCHEMA,
     ValveCharacterisation,
@@ -149,10 +149,10 @@ def load_cached(folder: Path, key: str) -> ValveCharacterisation | None:
     if not path.exists():
         return None
     try:
-        with np.load(path, allow_pickle=False) as data:
-            if str(data["key"]) != key:
-                raise ValueError("the file is for another key")
-            return characterisation_from_arrays({k: data[k] for k in data.files})
+        data = load_arrays(path, kinds=ARRAY_KINDS + "U")  # headers checked first
+        if str(data.get("key")) != key:
+            raise ValueError("the file is for another key")
+        return characterisation_from_arrays(data)
     except Exception as exc:  # noqa: BLE001 - a damaged or foreign file: recompute
         log.warning("ignoring the valve cache file %s: %s", path, exc)
         return None

@@ -218,7 +218,6 @@ def _measure(bench: Bench, name: str, cmd: np.ndarray, sweeps: tuple[Sweep, ...]
 
 def _run(bench: Bench, name: str, vertices: list[float], rate_a_per_s: float,
          smoothing_s: float) -> HysteresisExperiment:
-    check_test_currents(bench, vertices, name)
     cmd, sweeps = triangle_command(vertices, rate_a_per_s, float(bench.sample_time))
     return _measure(bench, name, cmd, sweeps, rate_a_per_s, smoothing_s)
 

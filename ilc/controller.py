@@ -98,6 +98,15 @@ class LearnReport:
     measurement_refused: bool = False
 
 
+def samples_per_model_step(sensor_sample_time_s: float, model_sample_time_s: float) -> int:
+    """Sensor samples per model (command) sample; ``ValueError`` where the model's sample
+    time is not a whole number of the sensor's (the models average each block)."""
+    factor = int(round(model_sample_time_s / sensor_sample_time_s))
+    if factor < 1 or abs(factor * sensor_sample_time_s - model_sample_time_s) > 1e-9:
+        raise ValueError("the model sample time must be a multiple of the sensor sample time")
+    return factor
+
+
 def model_data(measurement: Measurement, command: np.ndarray, sample_time_s: float
                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Measured signals on the models' time base: command, pressure (bar) and slip.
@@ -105,9 +114,7 @@ def model_data(measurement: Measurement, command: np.ndarray, sample_time_s: flo
     Sample k is the mean of the sensor samples in ``[k Ts, (k+1) Ts)``, the interval over
     which command sample k is held.
     """
-    factor = int(round(sample_time_s / measurement.sample_time_s))
-    if factor < 1 or abs(factor * measurement.sample_time_s - sample_time_s) > 1e-9:
-        raise ValueError("the model sample time must be a multiple of the sensor sample time")
+    factor = samples_per_model_step(measurement.sample_time_s, sample_time_s)
     p = block_average(measurement.pressure_bar, factor)
     s = block_average(normalized_slip(measurement.speed_in_rad_s, measurement.speed_out_rad_s),
                       factor)

@@ -133,7 +133,7 @@ def test_an_estimator_names_what_is_wrong(kwargs, match):
         BatchRecursiveOE(**kwargs)
 
 
-def test_the_models_of_a_started_controller_are_unchanged_by_a_refused_state(started):
+def test_a_valid_state_still_loads_with_the_same_numbers(started):
     ctl, _, _ = started
     fresh = LearningController.from_state_dict(copy.deepcopy(ctl.state_dict()))
     assert dataclasses.asdict(fresh.config) == dataclasses.asdict(ctl.config)

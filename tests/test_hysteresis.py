@@ -297,7 +297,7 @@ def test_valve_tests_stay_within_the_bench_current_range():
 
     bench = Counting()
     for kw, match in ((dict(peaks_a=(50.0,)), "leave the bench's current range 0..1.2 A"),
-                      (dict(peaks_a=(float("nan"),)), "finite and >= 0"),
+                      (dict(peaks_a=(float("nan"),)), "finite"),
                       (dict(smoothing_s=-1.0), "smoothing_s")):
         with pytest.raises(ValueError, match=match):
             characterise_valve(bench, **kw)

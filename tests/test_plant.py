@@ -363,10 +363,9 @@ def test_engage_refuses_what_is_not_a_command(command, cst, match):
 
 
 def test_a_column_command_is_a_command():
-    b = make_bench(seed=3)
-    a = b.engage(np.full((150, 1), 0.6), 0.01, kind="current")
-    b = make_bench(seed=3).engage(np.full(150, 0.6), 0.01, kind="current")
-    np.testing.assert_array_equal(a.measurement.pressure_bar, b.measurement.pressure_bar)
+    column = make_bench(seed=3).engage(np.full((150, 1), 0.6), 0.01, kind="current")
+    flat = make_bench(seed=3).engage(np.full(150, 0.6), 0.01, kind="current")
+    np.testing.assert_array_equal(column.measurement.pressure_bar, flat.measurement.pressure_bar)
 
 
 def test_a_pressure_loop_that_returns_no_number(caplog):
