@@ -52,11 +52,14 @@ Tests, in this order (each sees the repairs of the ones before):
    sensor's clip at 0, and an offset that appears in mid-engagement is not seen.
 
 8. ``scale``: a speed that no clutch gives, where a unit or a sign is wrong: the output
-   (hub) speed above the input (drum) speed by more than ``overspeed_max_fraction`` (a
-   clutch can only drag its hub up to the drum's speed; rpm read as rad/s is 9.5 times
-   it), or a speed below ``-dropout_far_rad_s`` (a reversed sensor), for longer than
-   ``scale_max_s``; or an input speed that never reaches ``dropout_far_rad_s`` (a dead
-   sensor or harness: every channel 0). Refused.
+   (hub) speed above the input (drum) speed by more than ``overspeed_max_fraction`` for
+   longer than ``scale_max_s`` and until the record ends, or for longer than
+   ``scale_transient_max_s`` (a clutch can only drag its hub up to the drum's speed, and a
+   compliant shaft's swing of the hub past the drum after lock-up ends within a period of
+   its mode; rpm read as rad/s is 9.5 times it for as long as the shaft turns); a speed
+   below ``-dropout_far_rad_s`` (a reversed sensor) for longer than ``scale_max_s``; or an
+   input speed that never reaches ``dropout_far_rad_s`` (a dead sensor or harness: every
+   channel 0). Refused.
 
 Temperature is checked for NaN and spikes only; time stamps must be valid (ValueError).
 
@@ -184,11 +187,17 @@ class PlausibilityLimits:
     offset_max_a: float = 0.02
     offset_repair_max_a: float = 0.1
     """Offset flagged above ``*_max_*``, repaired up to ``*_repair_max_*``, else refused."""
-    # scale: a compliant hub swings past the drum by a few per cent for a few ms at lock-up
+    # scale: a compliant shaft can swing a light hub past the drum after lock-up (the load's
+    # momentum through the shaft, the clutch slipping backwards): up to 1.5 times the drum's
+    # speed for 78 ms on the tuning plants. Such a swing ends; a unit error lasts.
     overspeed_max_fraction: float = 0.25
-    """The output above the input speed by more than this fraction of it: implausible."""
+    """The output above the input speed by more than this fraction of it ..."""
     scale_max_s: float = 0.05
-    """... for longer than this (in one run), s; a negative speed too."""
+    """... for longer than this (in one run), s, and until the record's end: implausible. A
+    negative speed for longer than this too."""
+    scale_transient_max_s: float = 0.5
+    """... or for longer than this, s, even where the run ends before the record does (the
+    input speed falling below ``dropout_far_rad_s``): longer than any swing of a shaft."""
 
 
 @dataclass(frozen=True)
@@ -665,8 +674,9 @@ class _Checker:
         longest = self.s(lim.scale_max_s)
         over = (w_in >= lim.dropout_far_rad_s) & (
             w_out > (1.0 + lim.overspeed_max_fraction) * w_in)
+        transient = self.s(lim.scale_transient_max_s)
         for a, b in _runs(over):
-            if b - a > longest:
+            if b - a > longest and (b >= self.n - 1 or b - a > transient):
                 ratio = float(np.max(w_out[a:b] / w_in[a:b]))
                 self.add("speed_out_rad_s", "scale", a, b, "refused",
                          f"up to {ratio:.3g} times the input speed for {b - a} samples: a "

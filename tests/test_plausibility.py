@@ -327,6 +327,30 @@ def test_a_speed_in_the_wrong_unit_or_sign_is_refused(channel, factor):
     assert ("rpm" in report.summary()) == (factor > 0)
 
 
+def test_a_compliant_hub_swinging_past_the_drum_is_not_a_scale_error():
+    # tuning plant 1048 (a soft shaft, a 0.5 kg m2 hub behind a tooth wheel): after lock-up
+    # the load's momentum drives the hub up to 1.45 times the drum's speed for 75-80 ms
+    # while the clutch slips backwards, a command of its campaign; it was refused as "rpm for
+    # rad/s" (held-out plants 065, 081 and 098 lost every engagement's learning to it)
+    cmd = _ramp([(0, 7.92), (0.229, 7.92), (0.23, 6.03), (0.44, 5.69), (0.45, 4.17),
+                 (0.46, 3.78), (0.66, 10.55), (0.74, 10.55), (0.75, 9.63), (0.77, 9.63),
+                 (0.99, 2.34), (1.08, 2.34), (1.41, 12.0), (1.68, 12.0)])
+    e = _bench(random_config(1048), "pressure").engage(cmd, TS, kind="pressure")
+    m = e.measurement
+    lim = PlausibilityLimits()
+    over = (m.speed_in_rad_s >= lim.dropout_far_rad_s) & (
+        m.speed_out_rad_s > (1.0 + lim.overspeed_max_fraction) * m.speed_in_rad_s)
+    swing = np.flatnonzero(over)
+    assert swing.size * 1e-3 > lim.scale_max_s  # the swing is longer than the old limit
+    assert swing[-1] < m.t.size - 100  # ... and it ends: the hub locks again
+    assert _check(e).verdict == "ok", _check(e).summary()
+    # the same record from an output wheel with the wrong tooth count (1.3 times) is refused
+    wrong = dataclasses.replace(m, speed_out_rad_s=m.speed_out_rad_s * 1.3)
+    report = check_measurement(wrong, command=e.command, command_sample_time_s=TS,
+                               command_kind="pressure")
+    assert [(f.channel, f.kind) for f in report.findings] == [("speed_out_rad_s", "scale")]
+
+
 # --- the replay search's candidate lags ------------------------------------------------------
 def _replay_by_every_lag(x: np.ndarray, need: int, min_lag: int, min_distinct: int):
     """The replay search as specified: every lag, every run of equal samples."""
