@@ -312,7 +312,10 @@ def _fill(x: np.ndarray, bad: np.ndarray) -> np.ndarray:
 
 def _robust_span(x: np.ndarray, lo: float = 10.0, hi: float = 90.0) -> float:
     """Spread of the central part of ``x`` (percentile ``hi`` less ``lo``)."""
-    return float(np.percentile(x, hi) - np.percentile(x, lo)) if x.size else 0.0
+    if not x.size:
+        return 0.0
+    q_lo, q_hi = np.percentile(x, [lo, hi])
+    return float(q_hi - q_lo)
 
 
 def _band(x: np.ndarray) -> float:
@@ -498,6 +501,10 @@ class _Checker:
             return None
         lim = self.lim
         seg = self.u[min(a + self.s(lim.stuck_command_lag_s), b - 1):b]
+        need = (lim.stuck_command_span_bar if self.kind == "pressure"
+                else lim.stuck_current_command_span_a)
+        if not seg.size or float(seg.max() - seg.min()) < 0.999 * need:
+            return None  # the 10-90 % span is within the full one: no percentiles needed
         span = _robust_span(seg)
         if self.kind == "pressure" and span >= lim.stuck_command_span_bar:
             return f"the pressure command spans {span:.1f} bar"
