@@ -8,6 +8,7 @@ ground truth. Physics: :mod:`plant.kernel`; parameters: :class:`~plant.config.Be
 from __future__ import annotations
 
 import copy
+import inspect
 import logging
 import math
 from typing import Any
@@ -34,6 +35,10 @@ the full characterisation last minutes."""
 
 PRESSURE_SENSOR_RANGE_BAR = (0.0, 25.0)
 """Measuring range of the pressure transducer, bar."""
+
+MAX_COMPILED_RESUMES = 50
+"""After this many samples of one engagement at which a compiled pressure loop held (each
+taken by its ``step()``, then the compiled run resumed), the rest runs in Python."""
 
 
 class SimulatedBench:
@@ -81,6 +86,7 @@ class SimulatedBench:
         self._rng = np.random.default_rng(seed)
         self._params = kernel_parameters(config)
         self._hydraulics: np.ndarray | None = None  # parameters of engage_valve, when used
+        self._hook_refusals: set[str] = set()  # why a loop's compiled step was not used
         # the encoders' line-position errors are a property of the hardware: fixed per bench
         lines = np.random.default_rng([seed, 7]).standard_normal((2, config.encoder_counts_per_rev))
         self._lines_in, self._lines_out = lines * config.encoder_line_error_counts
@@ -148,7 +154,6 @@ class SimulatedBench:
             pressure loop, or a pressure loop whose ``step`` returns no number.
         """
         cmd, n, command_sample_time = self._check_command(command, command_sample_time, kind)
-        ts = self.sample_time
         target = self._on_grid(cmd, n, command_sample_time)
         state = K.initial_state(self._params)
         out = np.empty((n, K.N_OUT))
@@ -160,16 +165,48 @@ class SimulatedBench:
             p_meas = self._pressure_sensor(out[:, K.O_PSENS], p_noise)
         else:
             p_meas = np.empty(n)
-            loop = self.pressure_loop
-            loop.reset()
-            i_max = self.config.valve_current_max_a
-            current = 0.0
-            bad_returns = 0
-            params, mux, muy = self._params, self._mux, self._muy
-            targets, noise = target.tolist(), p_noise.tolist()
-            sensor = self._pressure_sample
-            K.record(state, out[0])
-            for k in range(n):
+            self._run_pressure_loop(target, p_noise, state, out, p_meas)
+        return self._engagement(cmd, command_sample_time, kind, state, out, p_meas)
+
+    def _run_pressure_loop(self, target: np.ndarray, p_noise: np.ndarray, state: np.ndarray,
+                           out: np.ndarray, p_meas: np.ndarray) -> None:
+        """The samples of a pressure-commanded engagement: sensor, inner loop, plant.
+
+        ``target`` (bar) and ``p_noise`` (bar) on the bench's grid; ``state`` (the kernel's)
+        advanced, ``out`` recorded and ``p_meas`` (bar) filled in place. With a valid
+        compiled step of the loop (:meth:`_compiled_step`) the samples run in one compiled
+        call (:func:`plant.kernel.pressure_loop_kernel`); a sample at which the loop must hold
+        (a non-finite input or result), and every sample of a loop without one, goes through
+        ``loop.step()`` here. Both give the same engagement, bit for bit.
+        """
+        loop = self.pressure_loop
+        loop.reset()
+        n = target.size
+        ts = self.sample_time
+        cfg = self.config
+        i_max = cfg.valve_current_max_a
+        n_sub = cfg.substeps_per_sample
+        params, mux, muy = self._params, self._mux, self._muy
+        targets, noise = target.tolist(), p_noise.tolist()
+        sensor = self._pressure_sample
+        current = 0.0
+        bad_returns = 0
+        resumes = 0
+        K.record(state, out[0])
+        start = 0
+        while start < n:
+            stop = n
+            hook = self._compiled_step(loop, ts) if resumes <= MAX_COMPILED_RESUMES else None
+            if hook is not None:
+                resumes += 1
+                start, current = K.pressure_loop_kernel()(
+                    state, params, mux, muy, n_sub, out, target, p_noise,
+                    float(cfg.pressure_resolution_bar), *map(float, PRESSURE_SENSOR_RANGE_BAR),
+                    float(i_max), *hook, float(ts), start, float(current), p_meas)
+                if start >= n:
+                    break
+                stop = start + 1  # the loop holds at this sample: its step() counts and logs
+            for k in range(start, stop):
                 p_k = sensor(float(out[k, K.O_PSENS]), noise[k])
                 p_meas[k] = p_k
                 raw = loop.step(targets[k], p_k, ts)
@@ -191,7 +228,47 @@ class SimulatedBench:
                     K.advance_and_record(state, params, mux, muy, current, n_sub, out[k + 1])
                 else:
                     K.advance_sample(state, params, mux, muy, current, n_sub)
-        return self._engagement(cmd, command_sample_time, kind, state, out, p_meas)
+            start = stop
+
+    def _compiled_step(self, loop: PressureLoop, dt_s: float) -> tuple | None:
+        """The arguments of the loop's compiled step for :func:`plant.kernel.pressure_loop_kernel`
+        (``step, state, params, aux, current_max_a, held``), or None for the Python loop.
+
+        None where the loop's class does not define ``compiled_step`` (a wrapper forwarding
+        attributes does not count: it may have a ``step`` of its own), where it returns None,
+        and where what it returns breaks the contract of :class:`plant.interface.PressureLoop`
+        (logged once per bench and reason).
+        """
+        if inspect.getattr_static(type(loop), "compiled_step", None) is None:
+            return None
+        try:
+            hook = loop.compiled_step(dt_s)  # type: ignore[attr-defined]
+            if hook is None:
+                return None
+            fn, st, prm, held = hook.function, hook.state, hook.params, hook.held
+            aux, i_max = float(hook.aux), float(hook.current_max_a)
+        except Exception as exc:  # noqa: BLE001 - the loop's own code
+            return self._refuse_hook(loop, f"compiled_step raised {type(exc).__name__}: {exc}")
+        for name, a in (("state", st), ("params", prm), ("held", held)):
+            if not (isinstance(a, np.ndarray) and a.dtype == np.float64 and a.ndim == 1
+                    and a.flags.c_contiguous and a.flags.writeable):
+                return self._refuse_hook(loop, f"its {name} is not a writeable 1-D C-contiguous "
+                                               f"float64 array")
+        if held.size != 1 or not math.isfinite(held[0]):
+            return self._refuse_hook(loop, "its held is not one finite current")
+        if not (math.isfinite(i_max) and i_max > 0.0):
+            return self._refuse_hook(loop, f"its current_max_a is {i_max!r}")
+        if not K.loop_step_compiles(fn):
+            return self._refuse_hook(loop, "its function is not a numba function of the "
+                                           "signature plant.kernel.LOOP_STEP_SIGNATURE")
+        return fn, st, prm, aux, i_max, held
+
+    def _refuse_hook(self, loop: PressureLoop, why: str) -> None:
+        if why not in self._hook_refusals:
+            self._hook_refusals.add(why)
+            log.warning("pressure loop %s: compiled step not used (%s); running its step() "
+                        "in Python", type(loop).__name__, why)
+        return None
 
     def engage_valve(self, command: np.ndarray, command_sample_time: float) -> Engagement:
         """A current-commanded engagement of which only the valve side is simulated.

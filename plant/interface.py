@@ -221,6 +221,39 @@ class PressureLoop(Protocol):
 
     On a real transmission it runs on the TCU at 1 kHz, below the bench interface; the
     simulated bench takes it as ``make_bench(..., pressure_loop=loop)``.
+
+    Optional: a compiled step
+    -------------------------
+    A loop whose step is a numba function may also define ``compiled_step(dt_s) -> hook
+    or None`` (a method of its class). :class:`plant.SimulatedBench` then runs a whole
+    ``kind="pressure"`` engagement (sensor, loop, plant) in one compiled call instead of
+    calling ``step`` at every sample; the engagement, the loop's state and the noise stream
+    are bit for bit those of calling ``step``. ``dt_s`` is the bench's sample time (s),
+    constant over the engagement; the bench asks after ``reset()``. The hook is an object
+    with these attributes (:class:`ilc.pressure.base.CompiledStep` is one):
+
+    * ``function``: a numba-compiled function ``function(state, params, target_bar,
+      measured_bar, dt_s, aux) -> current_a`` of the signature
+      :data:`plant.kernel.LOOP_STEP_SIGNATURE`: the loop's arithmetic for finite inputs and
+      ``dt_s > 0``, before its clamp; it may change ``state`` and nothing else;
+    * ``state``, ``params``: the loop's state (changed in place; the loop's own array,
+      which its ``step`` uses) and its settings, 1-D C-contiguous writeable float64 arrays;
+    * ``aux``: a number passed to every call, constant for this ``dt_s`` (e.g. a factor
+      ``exp(-dt_s / tau)`` the compiled code does not compute);
+    * ``current_max_a``: the loop's current range ``0..current_max_a``, A (finite, > 0);
+    * ``held``: a float64 array of one element, the current the loop holds on a fault (its
+      last good output, A), the loop's own storage, read and written in place.
+
+    At each sample the bench does what ``step`` must do: where the target, the measurement
+    and ``dt_s`` are finite (and ``dt_s > 0``) and ``function`` returns a finite current,
+    that current clamped to ``0..current_max_a`` is stored in ``held[0]`` and used. At any
+    other sample the bench restores ``state`` to what it was before the call and calls
+    ``step`` for that sample (which holds, counts and logs as the loop does), then asks for
+    the hook again. ``compiled_step`` returning None, or a hook that breaks these rules
+    (logged once), means: call ``step`` at every sample. The bench uses the hook only where
+    the loop's class defines ``compiled_step``, so a wrapper that forwards attributes to a
+    loop runs its own ``step``; a loop whose ``step`` differs from ``function`` must not
+    offer one.
     """
 
     def reset(self) -> None:

@@ -41,10 +41,13 @@ constants, state as a float array indexed by the ``S_*`` constants.
 
 from __future__ import annotations
 
+import functools
 import math
+from collections.abc import Callable
 
 import numpy as np
-from numba import njit
+from numba import njit, types
+from numba.extending import is_jitted
 
 # ---- parameter indices --------------------------------------------------------------
 (P_H, P_TAU_COIL, P_F1, P_F2, P_MS, P_KS, P_FS0, P_AFB, P_CV, P_FC, P_FSTAT, P_XAT,
@@ -744,3 +747,123 @@ def tooth_wheel_period(theta: np.ndarray, n_before: int, ts: float, pitch: float
             if period > 0.0:
                 out[k] = pitch / period
     return out
+
+
+# ---- a pressure-commanded engagement in one call ---------------------------------------
+LOOP_STEP_SIGNATURE = types.float64(types.float64[::1], types.float64[::1], types.float64,
+                                    types.float64, types.float64, types.float64)
+"""Signature of a compiled pressure-loop step, ``step(state, params, target_bar, measured_bar,
+dt_s, aux) -> current_a``: the optional ``compiled_step`` hook of
+:class:`plant.interface.PressureLoop` (float64 arrays, C-contiguous; bar, s, A)."""
+
+_PRESSURE_LOOP_SIGNATURE = types.Tuple((types.int64, types.float64))(
+    types.float64[::1], types.float64[::1], types.float64[::1], types.float64[::1],
+    types.int64, types.float64[:, ::1], types.float64[::1], types.float64[::1],
+    types.float64, types.float64, types.float64, types.float64,
+    types.FunctionType(LOOP_STEP_SIGNATURE), types.float64[::1], types.float64[::1],
+    types.float64, types.float64, types.float64[::1], types.float64, types.int64,
+    types.float64, types.float64[::1])
+
+
+def loop_step_compiles(function: object) -> bool:
+    """Whether ``function`` can be the ``function`` of a compiled pressure-loop step.
+
+    Parameters
+    ----------
+    function : object
+        The candidate, e.g. the ``function`` of a loop's ``compiled_step`` hook.
+
+    Returns
+    -------
+    bool
+        True for a numba-compiled function that compiles for :data:`LOOP_STEP_SIGNATURE`
+        and returns a float64 (current, A) there. It is compiled for the signature if it is
+        not yet (a typing error gives False); afterwards this is a dictionary look-up.
+    """
+    if not is_jitted(function):
+        return False
+    cres = function.overloads.get(LOOP_STEP_SIGNATURE.args)  # type: ignore[attr-defined]
+    if cres is None:
+        try:
+            cres = function.get_compile_result(LOOP_STEP_SIGNATURE)  # type: ignore[attr-defined]
+        except Exception:  # noqa: BLE001 - a typing error of the loop's own code
+            return False
+    return cres.signature.return_type == types.float64
+
+
+def _run_pressure_loop(s: np.ndarray, p: np.ndarray, mux: np.ndarray, muy: np.ndarray,
+                       n_sub: int, out: np.ndarray, targets: np.ndarray, noise: np.ndarray,
+                       resolution: float, sensor_lo: float, sensor_hi: float, i_max: float,
+                       step: Callable[..., float], loop_state: np.ndarray,
+                       loop_params: np.ndarray, aux: float, loop_max: float, held: np.ndarray,
+                       dt: float, k0: int, current: float, p_meas: np.ndarray
+                       ) -> tuple[int, float]:  # pragma: no cover - compiled
+    """The body of :func:`pressure_loop_kernel` (see there)."""
+    n = targets.shape[0]
+    backup = np.empty_like(loop_state)
+    for k in range(k0, n):
+        # the pressure sensor (SimulatedBench._pressure_sample, bit for bit)
+        pb = out[k, O_PSENS] * 1e-5 + noise[k]
+        if resolution > 0.0:
+            q = pb / resolution
+            r = np.rint(q)  # round half to even, as Python's round() and np.round
+            if math.isfinite(q) and r == 0.0:
+                r = math.copysign(0.0, q)
+            pb = r * resolution
+        pb = sensor_lo if pb < sensor_lo else (sensor_hi if pb > sensor_hi else pb)
+        p_meas[k] = pb
+        target = targets[k]
+        if not (math.isfinite(target) and math.isfinite(dt) and dt > 0.0
+                and math.isfinite(pb)):
+            return k, current  # the loop holds: its own step() takes this sample
+        backup[:] = loop_state
+        u = step(loop_state, loop_params, target, pb, dt, aux)
+        if not math.isfinite(u):
+            loop_state[:] = backup  # as before the step: step() takes this sample
+            return k, current
+        u = 0.0 if u < 0.0 else (loop_max if u > loop_max else u)  # the loop's clamp
+        held[0] = u
+        c = 0.0 if 0.0 > u else u  # the bench's min(max(c, 0.0), i_max)
+        current = i_max if i_max < c else c
+        if k + 1 < n:
+            advance_and_record(s, p, mux, muy, current, n_sub, out[k + 1])
+        else:
+            advance_sample(s, p, mux, muy, current, n_sub)
+    return n, current
+
+
+@functools.cache
+def pressure_loop_kernel() -> Callable[..., tuple[int, float]]:
+    """The compiled pressure-commanded engagement: sensor, inner loop and plant, per sample.
+
+    Returns
+    -------
+    callable
+        ``run(s, p, mux, muy, n_sub, out, targets, noise, resolution, sensor_lo, sensor_hi,
+        i_max, step, loop_state, loop_params, aux, loop_max, held, dt, k0, current, p_meas)
+        -> (k, current)``, compiled on first use (or read from numba's cache), for one
+        signature. It runs the samples ``k0..n-1`` (``n = len(targets)``) of
+        :meth:`plant.bench.SimulatedBench.engage` with ``kind="pressure"``, bit for bit its
+        Python loop. At sample k: the pressure sensor (``out[k, O_PSENS]`` in Pa plus
+        ``noise[k]`` in bar, quantised to ``resolution`` and clipped to
+        ``sensor_lo..sensor_hi``, bar) into ``p_meas[k]``; the loop's compiled ``step``
+        (:data:`LOOP_STEP_SIGNATURE`) on ``loop_state`` and ``loop_params`` with the target
+        ``targets[k]`` (bar), ``dt`` (s) and ``aux``, its result clamped to
+        ``0..loop_max`` (A) and kept in ``held[0]``, then clamped to ``0..i_max`` as the
+        valve current (A); then :func:`advance_and_record` (``n_sub`` sub-steps) into
+        ``out[k + 1]`` (:func:`advance_sample` at the last sample). ``current`` is the
+        current of the sample before ``k0`` (A). Returns ``(n, current)`` when done, or
+        ``(k, current)`` at the first sample k at which the loop must hold (a non-finite
+        input or result): ``p_meas[k]`` is set, ``loop_state`` is as before the step, and
+        the caller runs that sample through the loop's ``step()``.
+
+    Notes
+    -----
+    ``step`` is a first-class function argument (``numba.types.FunctionType``), called
+    through its address: one compiled and cached version serves every loop, and a change of
+    the loop's code cannot leave a stale copy in this function's cache (numba stamps a
+    cache entry with its own source file only). A jitted function passed as a plain
+    dispatcher argument would be typed by its identity instead: a new compilation, and a
+    new cache entry, in every process. Passing it costs about 0.1 ms per call.
+    """
+    return njit(_PRESSURE_LOOP_SIGNATURE, cache=True)(_run_pressure_loop)

@@ -643,3 +643,181 @@ def test_compiled_pid_loop_is_bit_for_bit_the_python_one(variant, caplog):
             assert pid.integral == ref.pid.integral and pid.error == ref.pid.error, k
     assert new.faults == ref.faults > 0
     assert 0 < clamped < target.size  # both the clamps and the linear range were visited
+
+
+# --------------------------------------------------------------------------------------
+# the compiled engagement (the compiled_step hook): the same engagement as the Python loop
+# --------------------------------------------------------------------------------------
+class _PythonOnly:
+    """Forwards ``reset`` and ``step`` to a loop and hides its ``compiled_step``: the bench
+    then calls ``step`` at every sample (the reference)."""
+
+    def __init__(self, loop):
+        self.loop = loop
+
+    def reset(self):
+        self.loop.reset()
+
+    def step(self, target_bar, measured_bar, dt_s):
+        return self.loop.step(target_bar, measured_bar, dt_s)
+
+
+def _engagements(loop, config, commands, *, python):
+    """Engage ``commands`` ((command, sample time) pairs) in turn on one bench (seed 3)."""
+    from plant import BenchConfig
+    bench = make_bench(config or BenchConfig(), seed=3,
+                       pressure_loop=_PythonOnly(loop) if python else loop)
+    out = []
+    for cmd, ts in commands:
+        e = bench.engage(cmd, ts, kind="pressure")
+        out.append((e, loop._state.copy(), loop._last, loop.faults))
+    return out, bench.get_state()
+
+
+def _assert_same(a, b):
+    (ra, sa), (rb, sb) = a, b
+    assert sa == sb                                        # the noise stream
+    for (ea, state_a, last_a, faults_a), (eb, state_b, last_b, faults_b) in zip(ra, rb,
+                                                                               strict=True):
+        for part in ("measurement", "truth"):
+            for name, x in vars(getattr(ea, part)).items():
+                y = getattr(getattr(eb, part), name)
+                x, y = np.asarray(x), np.asarray(y)
+                assert np.array_equal(x, y, equal_nan=True), (part, name)
+                assert np.array_equal(np.signbit(x), np.signbit(y)), (part, name)
+        assert np.array_equal(ea.info["spool_position_m"], eb.info["spool_position_m"])
+        assert np.array_equal(state_a, state_b, equal_nan=True)
+        assert last_a == last_b and faults_a == faults_b
+
+
+def _commands():
+    from ilc.presets import default
+    ctl = default("pressure")
+    stair = np.concatenate([np.zeros(10), np.full(15, 9.0), np.full(20, 3.5), np.full(25, 5.0),
+                            np.linspace(6.0, 11.0, 40), np.full(30, 13.0), np.full(20, 16.0),
+                            np.zeros(10), np.full(10, 7.0)])
+    saturating = np.concatenate([np.full(30, 20.0), np.zeros(20), np.full(50, 20.0)])
+    return [(ctl.feedforward.command(ctl.sample_time_s), ctl.sample_time_s), (stair, 0.01),
+            (saturating, 0.01)]
+
+
+@pytest.fixture
+def kernel_calls(monkeypatch):
+    """Counts the calls of the compiled engagement (one per engagement run compiled)."""
+    from plant import kernel
+    calls = []
+    run = kernel.pressure_loop_kernel()
+
+    def counting(*args):
+        calls.append(args[19])                             # k0, the first sample
+        return run(*args)
+
+    monkeypatch.setattr(kernel, "pressure_loop_kernel", lambda: counting)
+    return calls
+
+
+@pytest.mark.parametrize("plant_seed", [None, 1000])
+def test_compiled_engagement_is_bit_for_bit_the_python_loop(char, plant_seed, kernel_calls):
+    """The compound loop's compiled engagement against ``step`` at every sample: every array
+    of the engagements, the loop's state, held current and fault count, and the noise
+    stream equal (signs of zero too), on the nominal bench and a compliant tooth-wheel
+    plant; each engagement is one compiled call."""
+    from plant import random_config
+    config = None if plant_seed is None else random_config(plant_seed)
+    if config is not None:
+        assert config.speed_sensor == "tooth_wheel"
+        assert math.isfinite(config.shaft_stiffness_nm_per_rad)
+    loop = CompoundLoop(char)
+    assert loop.compiled_step(DT) is not None
+    python = _engagements(loop, config, _commands(), python=True)
+    assert not kernel_calls
+    compiled = _engagements(loop, config, _commands(), python=False)
+    assert kernel_calls == [0] * len(_commands())
+    _assert_same(compiled, python)
+
+
+def _hold_region_loop(char):
+    """A compound loop whose computed current is NaN for targets in 5.5..7 bar once the
+    pressure is up: the compiled run must hand those samples to ``step``."""
+    from numba import njit
+
+    from ilc.pressure.base import CompiledStep
+    from ilc.pressure.compound_kernel import compound_step
+
+    @njit
+    def holey(s, t, target, measured, dt, aux):
+        u = compound_step(s, t, target, measured, dt, aux)
+        return math.nan if 5.5 < target < 7.0 and measured > 2.0 else u
+
+    class Holey(CompoundLoop):
+        def _compute(self, target, measured, dt):
+            return holey(self._state, self._tables, target, measured, dt, self._leak_for(dt))
+
+        def compiled_step(self, dt_s):
+            return CompiledStep(holey, self._state, self._tables, self._leak_for(dt_s),
+                                self.current_max_a, self._held)
+
+    return Holey(char)
+
+
+def test_compiled_engagement_holds_as_the_python_loop(char, caplog, kernel_calls):
+    """Samples with a NaN computed current go through ``step``: the same engagements, held
+    steps and warnings as the Python loop; the compiled run resumes after each."""
+    logs = []
+    runs = []
+    for python in (True, False):
+        loop = _hold_region_loop(char)
+        with caplog.at_level(logging.WARNING, logger="ilc.pressure"):
+            caplog.clear()
+            runs.append(_engagements(loop, None, _commands()[:2], python=python))
+            loop.reset()                                   # reports the held steps
+        logs.append([(r.name, r.getMessage()) for r in caplog.records
+                     if r.name in ("ilc.pressure", "plant")])
+    _assert_same(runs[1], runs[0])
+    assert [f for *_, f in runs[0][0]] == [320, 80]
+    assert logs[1] == logs[0] and len(logs[0]) == 4
+    assert len(kernel_calls) > 2 and kernel_calls[0] == 0  # resumed after held samples
+
+
+def test_loops_without_a_usable_compiled_step_run_in_python(char, caplog, kernel_calls):
+    """A loop without the hook, one whose hook returns None, a subclass or an instance with
+    its own arithmetic, and a hook that breaks the contract (logged once) run ``step``."""
+    class Proportional:                                    # the bare protocol
+        def reset(self):
+            pass
+
+        def step(self, target_bar, measured_bar, dt_s):
+            return min(max(0.3 + 0.05 * (target_bar - measured_bar), 0.0), 1.2)
+
+    e = make_bench(pressure_loop=Proportional(), seed=1).engage(np.full(80, 6.0), 0.01,
+                                                                kind="pressure")
+    assert np.all(np.isfinite(e.measurement.pressure_bar)) and e.truth.pressure_bar[-1] > 1.0
+
+    class NoHook(CompoundLoop):
+        def compiled_step(self, dt_s):
+            return None
+
+    class OwnArithmetic(CompoundLoop):
+        def _compute(self, target, measured, dt):
+            return 0.5 * super()._compute(target, measured, dt)
+
+    class BadHook(CompoundLoop):
+        def compiled_step(self, dt_s):
+            return super().compiled_step(dt_s)._replace(function=lambda *a: 0.0)
+
+    def patched(c):                                        # an instance's own step
+        loop = CompoundLoop(c)
+        step = loop.step
+        loop.step = lambda t, m, dt: step(t, m, dt)
+        return loop
+
+    assert OwnArithmetic(char).compiled_step(DT) is None and patched(char).compiled_step(DT) is None
+    cmds = _commands()[:1]
+    for make in (NoHook, OwnArithmetic, BadHook, patched):
+        with caplog.at_level(logging.WARNING, logger="plant"):
+            caplog.clear()
+            got = _engagements(make(char), None, cmds + cmds, python=False)
+        warned = [r for r in caplog.records if "compiled step not used" in r.getMessage()]
+        assert len(warned) == (1 if make is BadHook else 0), make
+        _assert_same(got, _engagements(make(char), None, cmds + cmds, python=True))
+    assert not kernel_calls

@@ -8,6 +8,11 @@ hold its last current and log a warning on the ``ilc.pressure`` logger, with its
 untouched. Why: the loop runs below the bench interface (on a TCU at 1 kHz), where one bad
 sample must not become a current spike.
 
+A loop whose arithmetic is compiled may also offer the optional ``compiled_step(dt_s)`` hook
+of :class:`plant.interface.PressureLoop` (a :class:`CompiledStep`): the simulated bench then
+runs a whole engagement, sensor, loop and plant, in one compiled call with these same
+checks, hold and clamp (:class:`~ilc.pressure.compound.CompoundLoop` does).
+
 Units: pressure in bar, current in A, time in s.
 """
 
@@ -15,6 +20,9 @@ from __future__ import annotations
 
 import logging
 import math
+from typing import Any, NamedTuple
+
+import numpy as np
 
 log = logging.getLogger("ilc.pressure")
 
@@ -23,6 +31,38 @@ CURRENT_MAX_A = 1.2
 
 RELEASE_BAR = 0.05
 """Targets at or below this pressure mean "clutch open": the loops command 0 A, bar."""
+
+
+class CompiledStep(NamedTuple):
+    """A loop's compiled step, what the optional ``compiled_step(dt_s)`` hook of
+    :class:`plant.interface.PressureLoop` returns (the contract is documented there).
+
+    Attributes
+    ----------
+    function : numba dispatcher
+        ``function(state, params, target_bar, measured_bar, dt_s, aux) -> current_a`` (A,
+        before the loop's clamp), for finite inputs and ``dt_s > 0``; it updates ``state``
+        in place and nothing else.
+    state : ndarray
+        The loop's state, float64, 1-D, C-contiguous; the loop's own, updated in place.
+    params : ndarray
+        The loop's settings and tables, float64, 1-D, C-contiguous; read only.
+    aux : float
+        A constant of the step for this ``dt_s`` (the compound loop's leak factor
+        ``exp(-dt_s / leak_s)``, dimensionless).
+    current_max_a : float
+        The loop's current range 0..current_max_a, A.
+    held : ndarray
+        One float64: the current the loop holds on a fault (its last good output), A; the
+        loop's own storage, read and written in place.
+    """
+
+    function: Any
+    state: np.ndarray
+    params: np.ndarray
+    aux: float
+    current_max_a: float
+    held: np.ndarray
 
 
 class _SafeLoop:

@@ -20,7 +20,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from ilc.pressure import compound_kernel as K
-from ilc.pressure.base import CURRENT_MAX_A, RELEASE_BAR, _SafeLoop
+from ilc.pressure.base import CURRENT_MAX_A, RELEASE_BAR, CompiledStep, _SafeLoop
 from ilc.pressure.feedforward import HysteresisFeedforward
 from ilc.pressure.pid import PID, PIDGains, pid_from_state
 
@@ -211,7 +211,8 @@ class CompoundLoop(_SafeLoop):
 
     The arithmetic of a step runs compiled (:func:`~ilc.pressure.compound_kernel.compound_step`
     on a flat state array), bit for bit that of the feed-forward and PID classes it is built
-    from; :attr:`ff` and :attr:`pid` show their state as of the last step.
+    from; :attr:`ff` and :attr:`pid` show their state as of the last step. The loop offers
+    it to the bench (:meth:`compiled_step`), which then runs a whole engagement compiled.
 
     Parameters
     ----------
@@ -235,6 +236,7 @@ class CompoundLoop(_SafeLoop):
                  config: CompoundConfig = CompoundConfig(), *, deadband_bar: float = 0.005,
                  step_threshold_bar: float | None = 0.1, release_bar: float = RELEASE_BAR,
                  current_max_a: float = CURRENT_MAX_A) -> None:
+        self._held = np.zeros(1)  # the held current (_last), shared with a compiled run
         super().__init__(current_max_a)
         self.config = config
         self._ff = HysteresisFeedforward(characterisation, deadband_bar=deadband_bar,
@@ -283,8 +285,52 @@ class CompoundLoop(_SafeLoop):
         the compiled state, read-only (writes to it are not seen by the loop)."""
         return pid_from_state(self._pid, self._state)
 
-    def _compute(self, target: float, measured: float, dt: float) -> float:
+    @property
+    def _last(self) -> float:
+        """The current held on a fault (the last good output), A: ``_held[0]``."""
+        return float(self._held[0])
+
+    @_last.setter
+    def _last(self, value: float) -> None:
+        self._held[0] = value
+
+    def _leak_for(self, dt: float) -> float:
         if dt != self._leak_dt:  # exp in Python: the compiled step has no transcendentals
             self._leak = math.exp(-dt / self._leak_s)
             self._leak_dt = dt
-        return K.compound_step(self._state, self._tables, target, measured, dt, self._leak)
+        return self._leak
+
+    def _compute(self, target: float, measured: float, dt: float) -> float:
+        return K.compound_step(self._state, self._tables, target, measured, dt,
+                               self._leak_for(dt))
+
+    def compiled_step(self, dt_s: float) -> CompiledStep | None:
+        """The loop's step for a compiled run at the time step ``dt_s`` (s), the optional hook
+        of :class:`plant.interface.PressureLoop`.
+
+        Parameters
+        ----------
+        dt_s : float
+            The constant time step of the run, s.
+
+        Returns
+        -------
+        CompiledStep or None
+            :func:`~ilc.pressure.compound_kernel.compound_step` on this loop's state, tables
+            and held current, with the leak factor ``exp(-dt_s / leak_s)`` computed here
+            (with :func:`math.exp`, as :meth:`step` does); None (run :meth:`step`) for a
+            ``dt_s`` that is not a positive number, and for a subclass or an instance that
+            overrides ``step`` or ``_compute``: its arithmetic is not the compiled one.
+        """
+        cls = type(self)
+        if (cls.step is not _SafeLoop.step or cls._compute is not CompoundLoop._compute
+                or "step" in vars(self) or "_compute" in vars(self)):
+            return None
+        try:
+            dt = float(dt_s)
+        except (TypeError, ValueError):
+            return None
+        if not (math.isfinite(dt) and dt > 0.0):
+            return None
+        return CompiledStep(K.compound_step, self._state, self._tables, self._leak_for(dt),
+                            self.current_max_a, self._held)
