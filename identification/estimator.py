@@ -65,6 +65,16 @@ Guarantees
   ``u_past`` shapes) raise ``ValueError``; a batch that carries no information (constant
   input, constant output) is refused with a logged warning and ``accepted=False``.
 
+Implementation
+--------------
+The passes run on short batches thousands of times per campaign, so their cost is call
+overhead. The free-run simulations, the filtered regressors, the column scaling, the damped
+weights and the stability test of every candidate are compiled kernels
+(:mod:`identification._kernels`, numba) that do exactly the floating-point operations of
+the numpy / scipy code they replace, in the same order: the estimates are the same to the
+last bit. The matrix and dot products, the SVD and the eigenvalues of a pole projection
+stay in numpy (their summation order belongs to the BLAS / LAPACK build).
+
 Checkpoints
 -----------
 :meth:`BatchRecursiveOE.state_dict` returns a JSON-safe dict (schema 1) from which
@@ -80,12 +90,13 @@ import logging
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
+from functools import cached_property
 from typing import Any, Literal
 
 import numpy as np
 from scipy import linalg, signal
 
-from . import estimator_state
+from . import _kernels, estimator_state
 from .oe_model import (
     MAX_DELAY,
     MAX_ORDER,
@@ -94,9 +105,7 @@ from .oe_model import (
     OutputErrorModel,
     _as_1d_finite,
     _past,
-    filter_coefficients,
     finite_real,
-    initial_state,
     integer_in,
     nrmse_fit,
     poles_within,
@@ -116,6 +125,14 @@ _MAX_DAMPING_TRIES = 20
 _MU_GAUSS_NEWTON = 1e-6
 
 OffsetMode = Literal["fixed", "input", "output"]
+#: ``offset_mode`` of the compiled kernels for each offset setting
+_OFFSET_MODES = {"fixed": _kernels.OFFSET_FIXED, "input": _kernels.OFFSET_INPUT,
+                 "output": _kernels.OFFSET_OUTPUT}
+#: smallest positive normal float (an np.float64, as in the passes' arithmetic)
+_TINY = np.finfo(float).tiny
+#: most parameters for which the damped weights are computed compiled (numpy sums more
+#: terms pairwise)
+_KERNEL_MAX_PARAMS = 7
 
 
 class BatchRecursiveOE:
@@ -393,55 +410,63 @@ class BatchRecursiveOE:
                                 u_offset=u0, y_offset=y0)
 
     # ------------------------------------------------------------------ prediction
+    def _check_finite(self, theta: np.ndarray) -> None:
+        """Raise the model's ``ValueError`` if ``theta`` or the offsets are not finite."""
+        b, f, u0, y0 = self._unpack(theta)
+        if not (math.isfinite(u0) and math.isfinite(y0) and np.isfinite(theta).all()):
+            # the model's own checks raise the error
+            OutputErrorModel(b, f, self.nk, u_offset=u0, y_offset=y0)
+
     def _simulate(self, theta: np.ndarray, data: _Batch) -> np.ndarray:
         """Free-run prediction (absolute) of the batch at ``theta``.
 
         The arithmetic of :meth:`OutputErrorModel.simulate` from the batch's past values
         (:func:`~identification.oe_model.filter_coefficients`,
-        :func:`~identification.oe_model.initial_state`, ``lfilter``), without building a
-        model: the LM passes call it on every candidate step.
+        :func:`~identification.oe_model.initial_state`, ``lfilter``), bit for bit, in one
+        compiled call (:func:`identification._kernels.simulate`) without building a model:
+        the LM passes call it on every candidate step.
         """
-        b, f, u0, y0 = self._unpack(theta)
-        if not (math.isfinite(u0) and math.isfinite(y0) and np.isfinite(theta).all()):
-            # the model's own checks raise the error
-            OutputErrorModel(b, f, self.nk, u_offset=u0, y_offset=y0)
-        num, den = filter_coefficients(b, f, self.nk)
-        if num.size == 1:
-            return y0 + num[0] * (data.u - u0)
-        n_up = self.nb + self.nk - 1
-        yp = np.zeros(self.nf) if data.y_past is None else data.y_past - y0
-        up = np.zeros(n_up) if data.u_past is None else data.u_past - u0
-        zi = initial_state(num, den, yp, up)
-        dy, _ = signal.lfilter(num, den, data.u - u0, zi=zi)
-        return dy + y0
+        self._check_finite(theta)
+        u, _, yp, has_yp, up, has_up = data.kernel_args
+        return _kernels.simulate(_kernel_array(theta), self.nb, self.nf,
+                                 self.nk, _OFFSET_MODES[self.offset], self._u0, self._y0, u,
+                                 yp, has_yp, up, has_up)
+
+    def _predict(self, theta: np.ndarray, data: _Batch
+                 ) -> tuple[np.ndarray, np.ndarray, bool]:
+        """:meth:`_simulate` plus the residual ``y - yhat`` and whether ``yhat`` is finite."""
+        self._check_finite(theta)
+        u, y, yp, has_yp, up, has_up = data.kernel_args
+        return _kernels.simulate_residual(_kernel_array(theta), self.nb, self.nf, self.nk,
+                                          _OFFSET_MODES[self.offset], self._u0, self._y0,
+                                          u, y, yp, has_yp, up, has_up)
 
     def _jacobian(self, theta: np.ndarray, yhat: np.ndarray, data: _Batch) -> np.ndarray:
-        """``d yhat / d theta`` (filtered regressors), shape (N, n_params)."""
-        b, f, u0, y0 = self._unpack(theta)
-        n = data.n
-        m_u = self.nb + self.nk - 1
-        # past values are data (their derivative is zero); None: at rest at the offsets
-        up = np.zeros(m_u) if data.u_past is None else data.u_past - u0
-        yp = np.zeros(self.nf) if data.y_past is None else data.y_past - y0
-        du = np.concatenate([up, data.u - u0])
-        dy = np.concatenate([yp, yhat - y0])
-        phi = np.empty((self.nb + self.nf, n))
-        for j in range(self.nb):
-            start = m_u - self.nk - j
-            phi[j] = du[start:start + n]
-        for i in range(1, self.nf + 1):
-            start = self.nf - i
-            phi[self.nb + i - 1] = -dy[start:start + n]
-        if self.nf:
-            phi = signal.lfilter([1.0], np.concatenate([[1.0], f]), phi, axis=1)
-        jac = np.empty((n, self.n_params))
-        jac[:, :self.nb + self.nf] = phi.T
-        if self.offset != "fixed":
-            # yhat is affine in the offset: the derivative is an exact difference
+        """``d yhat / d theta`` (filtered regressors), shape (N, n_params).
+
+        Compiled (:func:`identification._kernels.jacobian_into`), bit for bit the
+        arithmetic of building ``phi`` from the batch's deviations, filtering its rows by
+        ``1 / F`` with ``lfilter`` and, for an estimated offset, differencing two
+        simulations.
+        """
+        jac = np.empty((data.n, self.n_params))
+        self._jacobian_into(jac, _kernel_array(theta), _kernel_array(yhat), data)
+        return jac
+
+    def _jacobian_into(self, out: np.ndarray, theta: np.ndarray, yhat: np.ndarray,
+                       data: _Batch) -> None:
+        """Write :meth:`_jacobian` into ``out[:N]`` (C-ordered, ``n_params`` columns)."""
+        if self.offset != "fixed" and not (
+                math.isfinite(self._u0) and math.isfinite(self._y0)
+                and np.isfinite(theta).all()):
+            # the offset column simulates theta + e_last: the model's checks raise
             theta_1 = theta.copy()
             theta_1[-1] += 1.0
-            jac[:, -1] = self._simulate(theta_1, data) - yhat
-        return jac
+            self._check_finite(theta_1)
+        u, _, yp, has_yp, up, has_up = data.kernel_args
+        _kernels.jacobian_into(out, theta, yhat, self.nb, self.nf, self.nk,
+                               _OFFSET_MODES[self.offset], self._u0, self._y0, u, yp,
+                               has_yp, up, has_up)
 
     # ------------------------------------------------------------------ initialisation
     def _start_models(self, data: _Batch) -> list[tuple[OutputErrorModel, bool]]:
@@ -708,48 +733,74 @@ class BatchRecursiveOE:
         Nielsen's update (shrinks toward Gauss-Newton on good steps, grows on bad ones).
         """
         radius = self.stability_radius
-        nbf = self.nb + self.nf
+        radius_m = radius * (1.0 - POLE_MARGIN)
+        nb, nf, nk = self.nb, self.nf, self.nk
+        nbf = nb + nf
+        n, p = data.n, self.n_params
+        small_p = p <= _KERNEL_MAX_PARAMS
+        mode, u0, y0 = _OFFSET_MODES[self.offset], self._u0, self._y0
+        args = data.kernel_args
 
-        def cost(theta: np.ndarray, yhat: np.ndarray) -> float:
-            res = data.y - yhat
-            pri = sqrt_info @ (theta - theta_prior)
-            return float(res @ res + pri @ pri)
-
-        theta = theta_prior.copy()
-        yhat = self._simulate(theta, data)
-        v = cost(theta, yhat)
+        theta = _kernel_array(theta_prior).copy()
+        yhat, res, _ = self._predict(theta, data)
+        # cost V_j = |y - yhat|^2 + |S (theta - theta_prior)|^2; res and pri are reused as
+        # the right-hand side of the next pass (the same numbers the pass would compute)
+        pri = sqrt_info @ (theta - theta_prior)
+        v = float(res @ res + pri @ pri)
         v0 = v
         evals, passes, shortened = 1, 0, 0
         mu, nu = _MU_GAUSS_NEWTON, 2.0
         stop = "maximum number of passes reached"
+        # [J; S], the prior's rows written once
+        a_mat = np.empty((n + p, p))
+        a_mat[n:] = sqrt_info
+        u, y, yp, has_yp, up, has_up = args
         for _ in range(self.passes):
-            jac = self._jacobian(theta, yhat, data)
-            a_mat = np.vstack([jac, sqrt_info])
-            rhs = np.concatenate([data.y - yhat, -(sqrt_info @ (theta - theta_prior))])
-            scale = np.linalg.norm(a_mat, axis=0)
-            scale[scale == 0.0] = 1.0
-            u_svd, sv, vt = np.linalg.svd(a_mat / scale, full_matrices=False)
+            # theta and the offsets are finite here (checked by the first prediction, and
+            # by the candidates' status), so the Jacobian needs no checks
+            _kernels.jacobian_into(a_mat, theta, yhat, nb, nf, nk, mode, u0, y0, u, yp,
+                                   has_yp, up, has_up)
+            rhs = np.concatenate([res, -pri])
+            if p >= 2:
+                a_scaled, scale = _kernels.scaled_columns(a_mat)
+            else:  # numpy sums a single column pairwise
+                scale = np.linalg.norm(a_mat, axis=0)
+                scale[scale == 0.0] = 1.0
+                a_scaled = a_mat / scale
+            u_svd, sv, vt = np.linalg.svd(a_scaled, full_matrices=False)
             c = u_svd.T @ rhs
+            v_t = vt.T
             accepted = False
             for _attempt in range(_MAX_DAMPING_TRIES):
                 mu_used = mu
-                gain = sv / (sv**2 + mu)
-                step = (vt.T @ (gain * c)) / scale
-                cand = theta + step
-                predicted = float(np.sum(c**2 * (1.0 - (mu / (sv**2 + mu)) ** 2)))
-                ok = bool(np.all(np.isfinite(cand)))
-                if ok and not poles_within(cand[self.nb:nbf], radius * (1.0 - POLE_MARGIN)):
+                if small_p:
+                    w, predicted = _kernels.lm_weights(sv, c, mu)
+                else:
+                    w = sv / (sv**2 + mu) * c
+                    predicted = float(np.sum(c**2 * (1.0 - (mu / (sv**2 + mu)) ** 2)))
+                cand, step, status, y_c, res_c, finite = _kernels.lm_candidate(
+                    theta, v_t @ w, scale, radius_m, nb, nf, nk, mode, u0, y0, *args)
+                ok = status != 0  # 0: not finite
+                if status == 1:
                     # project the step back: poles reflected / pulled inside the radius
                     shortened += 1
-                    cand = cand.copy()
-                    cand[self.nb:nbf] = stabilized_f(cand[self.nb:nbf], radius)
+                    f_in = stabilized_f(cand[nb:nbf], radius)
+                    cand[nb:nbf] = f_in
+                    if math.isfinite(f_in.sum()):  # then cand is finite: no checks needed
+                        y_c, res_c, finite = _kernels.simulate_residual(
+                            cand, nb, nf, nk, mode, u0, y0, *args)
+                    else:
+                        y_c, res_c, finite = self._predict(cand, data)
                 if ok:
-                    y_c = self._simulate(cand, data)
                     evals += 1
-                    v_c = cost(cand, y_c) if np.all(np.isfinite(y_c)) else np.inf
+                    if finite:
+                        pri_c = sqrt_info @ (cand - theta_prior)
+                        v_c = float(res_c @ res_c + pri_c @ pri_c)
+                    else:
+                        v_c = np.inf
                     ok = v_c < v
                 if ok:
-                    rho = (v - v_c) / max(predicted, np.finfo(float).tiny)
+                    rho = (v - v_c) / max(predicted, _TINY)
                     mu *= max(0.1, 1.0 - (2.0 * min(rho, 1.0) - 1.0) ** 3)
                     nu = 2.0
                     accepted = True
@@ -760,12 +811,14 @@ class BatchRecursiveOE:
                 stop = "converged (no step decreases the cost)"
                 break
             passes += 1
-            rel = (v - v_c) / max(v, np.finfo(float).tiny)
-            theta, yhat, v = cand, y_c, v_c
+            rel = (v - v_c) / max(v, _TINY)
+            theta, yhat, v, res, pri = cand, y_c, v_c, res_c, pri_c
             # a short or unproductive step only means convergence if it was (nearly) a full
             # Gauss-Newton step; heavily damped steps are short anyway
-            small_step = np.linalg.norm(step) <= self.tol * (np.linalg.norm(theta) + self.tol)
-            if mu_used <= _MU_GAUSS_NEWTON and (small_step or rel <= self.tol):
+            if mu_used <= _MU_GAUSS_NEWTON and (
+                    rel <= self.tol
+                    or math.sqrt(step.dot(step)) <= self.tol * (math.sqrt(theta.dot(theta))
+                                                                + self.tol)):
                 stop = "converged (relative cost decrease below tol)"
                 break
         return {"theta": theta, "yhat": yhat, "cost_before": v0, "cost_after": v,
@@ -784,3 +837,22 @@ class _Batch:
     @property
     def n(self) -> int:
         return self.u.size
+
+    @cached_property
+    def kernel_args(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool, np.ndarray, bool]:
+        """``(u, y, y_past, has_y_past, u_past, has_u_past)`` for :mod:`._kernels`: float64
+        C-contiguous arrays (the same values), an empty array and False for past values
+        at rest."""
+        def arr(x: np.ndarray | None) -> np.ndarray:
+            return _EMPTY if x is None else _kernel_array(x)
+        return (arr(self.u), arr(self.y), arr(self.y_past), self.y_past is not None,
+                arr(self.u_past), self.u_past is not None)
+
+
+_EMPTY = np.zeros(0)
+
+
+def _kernel_array(x: ArrayLike) -> np.ndarray:
+    """``x`` as the kernels' one array type: float64, C-contiguous, aligned and writeable
+    (numba compiles another version for each other kind; a copy only when needed)."""
+    return np.require(x, dtype=float, requirements=["C", "A", "W"])

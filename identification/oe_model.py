@@ -260,13 +260,52 @@ def stabilized_f(f: np.ndarray, radius: float) -> np.ndarray:
     ndarray
         The new coefficients, same length as ``f``.
     """
-    p = np.roots(np.concatenate([[1.0], f])).astype(complex)
+    coeffs = np.concatenate([[1.0], f])
+    nf = coeffs.size - 1
+    if not (nf >= 1 and coeffs.dtype == _FLOAT64 and coeffs[-1] != 0.0
+            and math.isfinite(coeffs.sum())):
+        return _stabilized_f_reference(coeffs, radius)
+    # np.roots(coeffs) without its generic steps (no leading or trailing zeros to strip):
+    # the eigenvalues of the same companion matrix, real if all are real
+    companion = np.zeros((nf, nf))
+    companion[0, :] = -coeffs[1:] / coeffs[0]
+    companion.ravel()[nf::nf + 1] = 1.0  # the sub-diagonal
+    q = _moved_poles(np.linalg.eigvals(companion).astype(complex), radius)
+    # np.poly(q): the same convolutions (the real part is what np.poly returns for
+    # conjugate pairs, and what np.real takes otherwise)
+    a = np.ones((1,), dtype=complex)
+    for zero in q:
+        a = np.convolve(a, np.array([1, -zero], dtype=complex), mode="full")
+    return a.real[1:].copy()
+
+
+_FLOAT64 = np.dtype(np.float64)
+
+
+def _moved_poles(p: np.ndarray, radius: float) -> np.ndarray:
+    """Poles ``p`` (complex) reflected inside the unit circle, then pulled within
+    ``radius (1 - 1e-9)``: the arithmetic of :func:`stabilized_f` (``np.where`` of both
+    branches; a branch no pole takes is not computed, which changes no value)."""
     mag = np.abs(p)
-    q = np.where(mag > 1.0, 1.0 / np.conj(p), p)
-    mag_q = np.abs(q)
+    outside = mag > 1.0
+    if outside.any():
+        q = np.where(outside, 1.0 / np.conj(p), p)
+        mag_q = np.abs(q)
+    else:
+        q, mag_q = p, mag
     target = radius * (1.0 - 1e-9)
-    q = np.where(mag_q > target, q * (target / np.maximum(mag_q, 1e-300)), q)
-    return np.real(np.poly(q))[1:]
+    beyond = mag_q > target
+    if beyond.any():
+        q = np.where(beyond, q * (target / np.maximum(mag_q, 1e-300)), q)
+    return q
+
+
+def _stabilized_f_reference(coeffs: np.ndarray, radius: float) -> np.ndarray:
+    """:func:`stabilized_f` through ``np.roots`` and ``np.poly`` (``coeffs = [1, f]``), for
+    the cases its direct path does not cover (trailing zeros, a non-float or non-finite
+    ``f``)."""
+    p = np.roots(coeffs).astype(complex)
+    return np.real(np.poly(_moved_poles(p, radius)))[1:]
 
 
 def _as_1d_finite(x: Any, name: str, *, allow_empty: bool = False) -> np.ndarray:

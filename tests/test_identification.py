@@ -671,3 +671,154 @@ def test_the_estimators_prediction_is_the_models_simulation_bit_for_bit(offset, 
         assert est._simulate(theta, data).tobytes() == np.asarray(want).tobytes()
     with pytest.raises(ValueError, match="NaN"):
         est._simulate(np.full(theta.size, np.nan), data)
+
+
+# ---------------------------------------------------------------------------- compiled kernels
+def _same_bits(a, b) -> bool:
+    a, b = np.asarray(a), np.asarray(b)
+    return a.shape == b.shape and a.dtype == b.dtype and a.tobytes() == b.tobytes()
+
+
+def test_the_compiled_lfilter_is_scipys_bit_for_bit():
+    """:func:`identification._kernels.lfilter` against ``scipy.signal.lfilter`` on random
+    filters (``a[0] != 1`` too, numerators shorter and longer than the denominator), inputs
+    and initial states, zero states included."""
+    from identification import _kernels
+
+    rng = np.random.default_rng(11)
+    for trial in range(400):
+        nb, na = int(rng.integers(1, 6)), int(rng.integers(2, 6))
+        b = rng.standard_normal(nb)
+        a = np.r_[rng.choice([1.0, rng.uniform(0.5, 2.0)]), 0.3 * rng.standard_normal(na - 1)]
+        x = rng.standard_normal(int(rng.integers(1, 300))) * 10.0 ** rng.integers(-3, 4)
+        zi = rng.standard_normal(max(na, nb) - 1) if trial % 4 else np.zeros(max(na, nb) - 1)
+        y_want, zf_want = signal.lfilter(b, a, x, zi=zi)
+        y, zf = _kernels.lfilter(b, a, x, zi)
+        assert np.array_equal(y, y_want) and _same_bits(y, y_want), trial
+        assert _same_bits(zf, zf_want), trial
+
+
+def test_the_compiled_initial_state_and_simulation_are_the_models_bit_for_bit():
+    """The state from past values (:func:`identification.oe_model.initial_state`) and the
+    whole free-run simulation (``OutputErrorModel.simulate``), compiled, to the last bit."""
+    from identification import _kernels
+    from identification.oe_model import filter_coefficients, initial_state
+
+    rng = np.random.default_rng(12)
+    for trial in range(300):
+        nb, nf, nk = int(rng.integers(1, 4)), int(rng.integers(0, 4)), int(rng.integers(0, 3))
+        b, f = rng.normal(0.0, 0.1, nb), rng.normal(0.0, 0.3, nf)
+        num, den = filter_coefficients(b, f, nk)
+        yp, up = rng.standard_normal(nf), rng.standard_normal(nb + nk - 1)
+        assert _same_bits(_kernels.initial_state(num, den, yp, up),
+                          initial_state(num, den, yp, up)), trial
+        m = OutputErrorModel(b, f, nk, u_offset=float(rng.uniform(0, 1)),
+                             y_offset=float(rng.uniform(-1, 1)))
+        u = rng.uniform(0.0, 2.0, int(rng.integers(1, 200)))
+        past = trial % 2 == 1
+        y_past = m.y_offset + yp if past else None
+        u_past = m.u_offset + up if past else None
+        want = m.simulate(u, y_past=y_past, u_past=u_past)
+        theta = np.r_[b, f]
+        got = _kernels.simulate(theta, nb, nf, nk, _kernels.OFFSET_FIXED, m.u_offset,
+                                m.y_offset, u, y_past if past else np.zeros(0), past,
+                                u_past if past else np.zeros(0), past)
+        assert _same_bits(got, want), trial
+
+
+@pytest.mark.parametrize("offset", ["fixed", "input", "output"])
+@pytest.mark.parametrize("past", [False, True])
+def test_the_compiled_jacobian_is_the_filtered_regressors_bit_for_bit(offset, past):
+    """``d yhat / d theta`` of the estimator against its numpy construction: regressors
+    from the deviations, rows filtered by ``lfilter([1], [1, f], phi, axis=1)``, the offset
+    column as a difference of two simulations."""
+    from identification.estimator import _Batch
+
+    rng = np.random.default_rng(13)
+    for nb, nf, nk in ((3, 3, 1), (1, 2, 1), (2, 0, 2), (1, 1, 0)):
+        est = BatchRecursiveOE(nb=nb, nf=nf, nk=nk, offset=offset)
+        n = 120
+        u = rng.uniform(2.0, 9.0, n)
+        up = rng.uniform(2.0, 9.0, nb + nk - 1) if past else None
+        yp = rng.uniform(0.2, 0.9, nf) if past else None
+        data = _Batch(u=u, y=np.zeros_like(u), y_past=yp, u_past=up)
+        theta = np.concatenate([rng.normal(0.0, 0.01, nb),
+                                np.real(np.poly(rng.uniform(0.5, 0.95, nf)))[1:] if nf
+                                else np.zeros(0),
+                                rng.uniform(1.0, 3.0, 1 if offset != "fixed" else 0)])
+        yhat = est._simulate(theta, data)
+        b, f, u0, y0 = est._unpack(theta)
+        m_u = nb + nk - 1
+        du = np.concatenate([np.zeros(m_u) if up is None else up - u0, u - u0])
+        dy = np.concatenate([np.zeros(nf) if yp is None else yp - y0, yhat - y0])
+        phi = np.empty((nb + nf, n))
+        for j in range(nb):
+            phi[j] = du[m_u - nk - j:m_u - nk - j + n]
+        for i in range(1, nf + 1):
+            phi[nb + i - 1] = -dy[nf - i:nf - i + n]
+        if nf:
+            phi = signal.lfilter([1.0], np.concatenate([[1.0], f]), phi, axis=1)
+        want = np.empty((n, est.n_params))
+        want[:, :nb + nf] = phi.T
+        if offset != "fixed":
+            theta_1 = theta.copy()
+            theta_1[-1] += 1.0
+            want[:, -1] = est._simulate(theta_1, data) - yhat
+        assert _same_bits(est._jacobian(theta, yhat, data), want), (nb, nf, nk)
+
+
+def test_the_compiled_step_arithmetic_is_numpys_bit_for_bit():
+    """Column scaling (``np.linalg.norm(axis=0)``, zero norms as 1), the damped weights and
+    predicted decrease of a Levenberg-Marquardt try, and the Schur-Cohn stability test."""
+    from identification import _kernels
+    from identification.oe_model import poles_within
+
+    rng = np.random.default_rng(14)
+    for trial in range(500):
+        p = int(rng.integers(2, 8))
+        a = rng.standard_normal((int(rng.integers(p, 400)), p)) * 10.0 ** rng.integers(-4, 5, p)
+        if trial % 5 == 0:
+            a[:, int(rng.integers(p))] = 0.0
+        scale = np.linalg.norm(a, axis=0)
+        scale[scale == 0.0] = 1.0
+        scaled, got_scale = _kernels.scaled_columns(a)
+        assert _same_bits(got_scale, scale) and _same_bits(scaled, a / scale), trial
+        sv, c = np.sort(rng.uniform(0.0, 3.0, p))[::-1].copy(), rng.standard_normal(p)
+        mu = float(10.0 ** rng.uniform(-8, 3))
+        w, predicted = _kernels.lm_weights(sv, c, mu)
+        assert _same_bits(w, sv / (sv**2 + mu) * c), trial
+        assert predicted == float(np.sum(c**2 * (1.0 - (mu / (sv**2 + mu)) ** 2))), trial
+        f = np.real(np.poly(rng.uniform(-1.1, 1.1, int(rng.integers(1, 5)))))[1:]
+        if trial % 7 == 0:
+            f = np.zeros(0)
+        radius = float(rng.uniform(0.8, 1.0))
+        assert _kernels.poles_within(f, radius) is poles_within(f, radius), trial
+
+
+def test_stabilized_f_is_the_roots_and_poly_arithmetic_bit_for_bit():
+    """The direct path of :func:`identification.oe_model.stabilized_f` (the companion
+    matrix's eigenvalues, the same convolutions) against ``np.roots`` / ``np.poly``."""
+    from identification.oe_model import stabilized_f
+
+    def reference(f, radius):
+        p = np.roots(np.concatenate([[1.0], f])).astype(complex)
+        mag = np.abs(p)
+        q = np.where(mag > 1.0, 1.0 / np.conj(p), p)
+        mag_q = np.abs(q)
+        target = radius * (1.0 - 1e-9)
+        q = np.where(mag_q > target, q * (target / np.maximum(mag_q, 1e-300)), q)
+        return np.real(np.poly(q))[1:]
+
+    rng = np.random.default_rng(15)
+    for trial in range(1500):
+        nf = int(rng.integers(1, 5))
+        roots: list = []
+        while len(roots) < nf:
+            if nf - len(roots) >= 2 and rng.random() < 0.5:
+                z = rng.uniform(0.5, 1.3) * np.exp(1j * rng.uniform(0.0, np.pi))
+                roots += [z, np.conj(z)]
+            else:
+                roots.append(rng.uniform(-1.3, 1.3))
+        f = np.real(np.poly(roots))[1:] * (1.0 + 1e-6 * rng.standard_normal(nf))
+        radius = float(rng.uniform(0.9, 1.0))
+        assert _same_bits(stabilized_f(f, radius), reference(f, radius)), trial
