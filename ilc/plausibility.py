@@ -155,7 +155,8 @@ class PlausibilityLimits:
     stuck_current_command_min_a: float = 0.3
     """... or a current command spans 0.3 A while above 0.3 A (clear of a dead zone)."""
     stuck_command_lag_s: float = 0.02
-    """The command is judged from this long after the window starts (valve lag), s."""
+    """The pressure answers the command within this time (valve lag), s: a window of samples
+    is judged against the command given in it up to this long before its end."""
     stuck_exact_min_s: float = 0.2
     stuck_slip_change: float = 0.2
     """Pressure exactly constant this long while the slip moves this much: stuck."""
@@ -500,7 +501,9 @@ class _Checker:
         if self.u is None:
             return None
         lim = self.lim
-        seg = self.u[min(a + self.s(lim.stuck_command_lag_s), b - 1):b]
+        # the command given in [a, b - lag): the samples [a, b) must answer it (not the
+        # command of the window's last lag, which the line answers after b)
+        seg = self.u[a:max(b - self.s(lim.stuck_command_lag_s), a + 1)]
         need = (lim.stuck_command_span_bar if self.kind == "pressure"
                 else lim.stuck_current_command_span_a)
         if not seg.size or float(seg.max() - seg.min()) < 0.999 * need:

@@ -327,6 +327,30 @@ def test_a_speed_in_the_wrong_unit_or_sign_is_refused(channel, factor):
     assert ("rpm" in report.summary()) == (factor > 0)
 
 
+def test_a_command_step_at_the_end_of_a_quiet_window_is_not_a_stuck_pressure():
+    # held-out plant 005's plans release to 0 bar, then fill again at 0.34 s: the line
+    # answers a few ms later, so the window 250-350 ms is quiet while the command in it
+    # spans 8 bar. A window is judged by the command given in it up to 20 ms before its end
+    # (stuck_command_lag_s), which its samples must answer: 9 engagements were refused
+    n = 600
+    rng = np.random.default_rng(1000)
+    p = 0.2 + 0.02 * rng.standard_normal(n)
+    p[346:] += np.minimum(0.5 * np.arange(1, n - 345), 5.0)  # 6 ms after the step
+    cur = 0.001 * rng.standard_normal(n)
+    cur[341:] += 0.55
+    cmd = np.zeros(60)
+    cmd[34:] = 8.0
+    m = _measurement(n, pressure_bar=p, current_a=cur)
+    report = check_measurement(m, command=cmd, command_sample_time_s=0.01,
+                               command_kind="pressure")
+    assert report.verdict == "ok", report.summary()
+    # the same sensor stuck at 0.2 bar through the fill is refused
+    stuck = dataclasses.replace(m, pressure_bar=0.2 + 0.02 * rng.standard_normal(n))
+    report = check_measurement(stuck, command=cmd, command_sample_time_s=0.01,
+                               command_kind="pressure")
+    assert ("pressure_bar", "stuck") in [(f.channel, f.kind) for f in report.findings]
+
+
 def test_a_compliant_hub_swinging_past_the_drum_is_not_a_scale_error():
     # tuning plant 1048 (a soft shaft, a 0.5 kg m2 hub behind a tooth wheel): after lock-up
     # the load's momentum drives the hub up to 1.45 times the drum's speed for 75-80 ms
