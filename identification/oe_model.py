@@ -76,7 +76,7 @@ from typing import Any
 import numpy as np
 from scipy import signal
 
-from . import export
+from . import _kernels, export
 
 __all__ = ["OutputErrorModel", "filter_coefficients", "initial_state", "nrmse_fit", "poles_within",
            "stabilized_f"]
@@ -217,25 +217,13 @@ def initial_state(num: np.ndarray, den: np.ndarray, y_past_dev: ArrayLike,
     ``y_past_dev`` holds the ``nf`` past outputs, ``u_past_dev`` the ``nb + nk - 1`` past
     inputs, oldest first (their lengths give ``nf`` and ``nb + nk - 1``). Returns ``x0`` of
     length ``len(num) - 1``: ``x_i(0) = sum_{j>=i} (-den_j dy(i-1-j) + num_j du(i-1-j))``.
-    :meth:`OutputErrorModel.state_from_past`; the estimator calls it for every candidate.
+    :meth:`OutputErrorModel.state_from_past`. Compiled: the same sum in the same order
+    (:func:`identification._kernels.initial_state`, which the estimator's passes call).
     """
-    yp = np.asarray(y_past_dev, dtype=float).tolist()
-    up = np.asarray(u_past_dev, dtype=float).tolist()
-    nf, n_up = len(yp), len(up)
-    dl, nl = np.asarray(den, dtype=float).tolist(), np.asarray(num, dtype=float).tolist()
-    n = len(nl) - 1
-    x0 = np.zeros(n)
-    # dy(-m) = yp[nf - m], du(-m) = up[n_up - m] for m >= 1 (zero beyond: coefficient 0)
-    for i in range(1, n + 1):
-        acc = 0.0
-        for j in range(i, n + 1):
-            m = j - i + 1  # sample index -m
-            if m <= nf:
-                acc -= dl[j] * yp[nf - m]
-            if m <= n_up:
-                acc += nl[j] * up[n_up - m]
-        x0[i - 1] = acc
-    return x0
+    def arr(x: ArrayLike) -> np.ndarray:
+        return np.ascontiguousarray(np.asarray(x, dtype=float).ravel())
+
+    return _kernels.initial_state(arr(num), arr(den), arr(y_past_dev), arr(u_past_dev))
 
 
 def stabilized_f(f: np.ndarray, radius: float) -> np.ndarray:

@@ -698,6 +698,24 @@ def test_the_compiled_lfilter_is_scipys_bit_for_bit():
         assert _same_bits(zf, zf_want), trial
 
 
+def _initial_state_reference(num, den, yp, up):
+    """The lfilter state of past values in Python floats, the sum as written:
+    ``x_i(0) = sum_{j>=i} (-den_j dy(i-1-j) + num_j du(i-1-j))``."""
+    yp, up, dl, nl = (np.asarray(v, dtype=float).tolist() for v in (yp, up, den, num))
+    nf, n_up, n = len(yp), len(up), len(nl) - 1
+    x0 = np.zeros(n)
+    for i in range(1, n + 1):
+        acc = 0.0
+        for j in range(i, n + 1):
+            m = j - i + 1
+            if m <= nf:
+                acc -= dl[j] * yp[nf - m]
+            if m <= n_up:
+                acc += nl[j] * up[n_up - m]
+        x0[i - 1] = acc
+    return x0
+
+
 def test_the_compiled_initial_state_and_simulation_are_the_models_bit_for_bit():
     """The state from past values (:func:`identification.oe_model.initial_state`) and the
     whole free-run simulation (``OutputErrorModel.simulate``), compiled, to the last bit."""
@@ -711,7 +729,9 @@ def test_the_compiled_initial_state_and_simulation_are_the_models_bit_for_bit():
         num, den = filter_coefficients(b, f, nk)
         yp, up = rng.standard_normal(nf), rng.standard_normal(nb + nk - 1)
         assert _same_bits(_kernels.initial_state(num, den, yp, up),
-                          initial_state(num, den, yp, up)), trial
+                          _initial_state_reference(num, den, yp, up)), trial
+        assert _same_bits(initial_state(num, den, list(yp), list(up)),
+                          _initial_state_reference(num, den, yp, up)), trial
         m = OutputErrorModel(b, f, nk, u_offset=float(rng.uniform(0, 1)),
                              y_offset=float(rng.uniform(-1, 1)))
         u = rng.uniform(0.0, 2.0, int(rng.integers(1, 200)))
