@@ -69,7 +69,11 @@ frozen speed without a previous record; on a tooth wheel, a glitch held for a fe
 below ``rate_max_rad_s2`` x the time since the previous step. A bench whose sensors are
 noise-free may read exactly constant legitimately: the stuck tests then need the command or
 the slip as evidence, but an input drum held exactly constant while the clutch slips is
-flagged.
+flagged. A pressure or current sensor that reads with less noise than its resolution
+(:meth:`_Checker.below_resolution`: coarse steps, a quiet signal) holds a value exactly
+while the signal stays within a step and repeats the previous record wherever the plant
+does: there an exactly constant pressure is not judged stuck by the slip alone (the
+command must move), and a frozen run must be ``quantised_frozen_factor`` times longer.
 
 Use in the controller: call it first in ``learn()`` with the plan's command, the command
 kind and the previous raw measurement; on ``refused`` learn nothing, on ``repaired`` learn
@@ -177,6 +181,16 @@ class PlausibilityLimits:
     frozen_speed_min_samples: int = 50
     frozen_speed_range_rad_s: float = 5.0
     """Speed equal to the previous record for this many samples over this range: frozen."""
+    # a quiet sensor read in coarse steps (0.05 bar steps, 0.005 bar noise: 69 % of its small
+    # steps are exact repeats; the simulator's 0.006 bar steps, 0.02 bar noise: 17 %) holds
+    # a value exactly while the pressure stays within a step, and repeats the previous
+    # record wherever the plant does: 32-35 samples over 10 steps on a settled campaign
+    quantised_repeat_fraction: float = 0.5
+    """A pressure or current channel more than this fraction of whose small steps (up to
+    three resolution steps, away from its lowest reading) are exact repeats reads below
+    its resolution: its exactly constant stretches are not judged stuck, and a frozen
+    run must be ``quantised_frozen_factor`` times longer."""
+    quantised_frozen_factor: int = 10
     # offsets: clean rest samples read at most 0.084 bar and 0.003 A
     offset_rest_s: float = 0.002
     """Rest window of the pressure where the command is not known, s. With the command
@@ -342,6 +356,28 @@ class _Checker:
     def s(self, seconds: float) -> int:
         """A duration in samples (at least 1)."""
         return max(int(round(seconds / self.ts)), 1)
+
+    def below_resolution(self, ch: str) -> bool:
+        """Whether channel ``ch`` reads with less noise than one step of its resolution.
+
+        More than ``quantised_repeat_fraction`` of its small steps (at most three times its
+        smallest step, the 5th percentile of the non-zero ones; samples at its lowest
+        reading, a sensor's clip at rest, left out) are exact repeats. Such a sensor holds
+        a value exactly wherever the signal stays within a step, so exactness is no
+        evidence of a fault there.
+        """
+        x = np.asarray(getattr(self.m, ch), dtype=float)
+        x = x[np.isfinite(x)]
+        if x.size < 3:
+            return False
+        lo = float(x.min())
+        keep = (x[1:] > lo) & (x[:-1] > lo)
+        d = np.abs(np.diff(x))[keep]
+        pos = d[d > 0.0]
+        if pos.size < 10:
+            return False  # (nearly) constant: the other tests judge it
+        small = d <= 3.0 * float(np.percentile(pos, 5.0))
+        return float(np.mean(d[small] == 0.0)) > self.lim.quantised_repeat_fraction
 
     def add(self, ch: str, kind: str, a: int, b: int, action: str, detail: str) -> None:
         self.findings.append(Finding(ch, kind, int(a), int(b), action, detail))
@@ -539,7 +575,9 @@ class _Checker:
                     flagged[a:b] = True
                     why = why or reason
         slip = self._slip()
-        for a, b in self._constant_runs(p, self.s(lim.stuck_exact_min_s)):
+        exact = [] if self.below_resolution("pressure_bar") else self._constant_runs(
+            p, self.s(lim.stuck_exact_min_s))
+        for a, b in exact:
             s = slip[a:b]
             s = s[np.isfinite(s)]
             if s.size and s.max() - s.min() >= lim.stuck_slip_change:
@@ -602,23 +640,26 @@ class _Checker:
         for ch in ("pressure_bar", "current_a", *SPEEDS):
             x = np.asarray(getattr(self.m, ch), dtype=float)
             speed = ch in SPEEDS
+            factor = 1 if speed or not self.below_resolution(ch) else \
+                self.lim.quantised_frozen_factor
             hit = None
             if prev is not None:
                 y = np.asarray(getattr(prev, ch), dtype=float)
-                hit = self._equal_run(x[:y.size], y[:x.size], speed)
+                hit = self._equal_run(x[:y.size], y[:x.size], speed, factor)
                 if hit is not None:
                     a, b = hit
                     self.add(ch, "frozen", a, b, "refused", f"{b - a} samples equal to the "
                              "previous record")
                     continue
             if not speed:
-                hit = self._replay(x)
+                hit = self._replay(x, factor)
                 if hit is not None:
                     a, b, lag = hit
                     self.add(ch, "frozen", a, b, "refused", f"{b - a} samples repeat the "
                              f"record {lag} samples earlier")
 
-    def _equal_run(self, x: np.ndarray, y: np.ndarray, speed: bool) -> tuple[int, int] | None:
+    def _equal_run(self, x: np.ndarray, y: np.ndarray, speed: bool, factor: int = 1
+                   ) -> tuple[int, int] | None:
         lim = self.lim
         for a, b in _runs(x == y):
             seg = x[a:b]
@@ -626,16 +667,16 @@ class _Checker:
                 if b - a >= lim.frozen_speed_min_samples \
                         and np.ptp(seg) >= lim.frozen_speed_range_rad_s:
                     return a, b
-            elif b - a >= lim.frozen_min_samples and self._distinct(seg):
+            elif b - a >= factor * lim.frozen_min_samples and self._distinct(seg):
                 return a, b
         return None
 
     def _distinct(self, seg: np.ndarray) -> bool:
         return np.unique(seg).size >= self.lim.frozen_min_distinct
 
-    def _replay(self, x: np.ndarray) -> tuple[int, int, int] | None:
+    def _replay(self, x: np.ndarray, factor: int = 1) -> tuple[int, int, int] | None:
         lim = self.lim
-        need = lim.frozen_min_samples
+        need = factor * lim.frozen_min_samples
         lags: Iterable[int] = range(lim.frozen_min_lag, self.n - need + 1)
         if lim.frozen_min_distinct >= 2 and need >= 2:
             lags = _repeat_lags(x, need, lim.frozen_min_lag)

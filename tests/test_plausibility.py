@@ -327,6 +327,44 @@ def test_a_speed_in_the_wrong_unit_or_sign_is_refused(channel, factor):
     assert ("rpm" in report.summary()) == (factor > 0)
 
 
+QUIET_COARSE = BenchConfig(pressure_noise_bar=0.005, pressure_resolution_bar=0.05)
+"""A quiet pressure sensor read in 0.05 bar steps (an 8-bit channel): its noise is a tenth
+of a step."""
+
+
+def test_a_quiet_sensor_read_in_coarse_steps_is_neither_stuck_nor_frozen():
+    # the loop holds 6.5 bar for 0.6 s while the clutch slips: the reading stays exactly
+    # 6.50 (it was refused as stuck, "the slip moves by 0.83"); and an engagement repeats
+    # the one before it exactly wherever the plant does (it was refused as frozen, 35-71
+    # samples equal to the previous record). A campaign on this sensor (campaign seed 4)
+    # had 13 engagements refused and ended at 2027 rad/s3; it converges at 8 now.
+    plateau = _ramp([(0, 8.0), (0.1, 8.0), (0.101, 4.2), (0.3, 4.3), (0.301, 6.5), (0.9, 6.5),
+                     (1.2, 12.0), (1.5, 12.0)])
+    e = _bench(QUIET_COARSE, "pressure").engage(plateau, TS, kind="pressure")
+    assert np.ptp(e.measurement.pressure_bar[400:900]) == 0.0  # exactly constant ...
+    assert e.truth.slip[400] - e.truth.slip[899] > 0.5        # ... while the slip moves
+    assert _check(e).verdict == "ok", _check(e).summary()
+    ramps = _ramp([(0, 8.0), (0.1, 8.0), (0.101, 4.2), (0.3, 4.3), (0.45, 6.5), (0.8, 6.5),
+                   (1.1, 12.0), (1.5, 12.0)])
+    for seed in (0, 2):
+        bench = _bench(QUIET_COARSE, "pressure", seed=seed)
+        first = bench.engage(ramps, TS, kind="pressure")
+        second = bench.engage(ramps, TS, kind="pressure")
+        assert _check(second, previous=first.measurement).verdict == "ok"
+        # the same sensor replaying the previous record, or stuck through the ramps, is not
+        replay = dataclasses.replace(second.measurement,
+                                     pressure_bar=first.measurement.pressure_bar.copy())
+        report = check_measurement(replay, command=second.command, command_sample_time_s=TS,
+                                   command_kind="pressure", previous=first.measurement)
+        assert ("pressure_bar", "frozen") in [(f.channel, f.kind) for f in report.findings]
+        stuck_p = second.measurement.pressure_bar.copy()
+        stuck_p[300:] = stuck_p[300]
+        stuck = dataclasses.replace(second.measurement, pressure_bar=stuck_p)
+        report = check_measurement(stuck, command=second.command, command_sample_time_s=TS,
+                                   command_kind="pressure")
+        assert ("pressure_bar", "stuck") in [(f.channel, f.kind) for f in report.findings]
+
+
 def test_a_command_step_at_the_end_of_a_quiet_window_is_not_a_stuck_pressure():
     # held-out plant 005's plans release to 0 bar, then fill again at 0.34 s: the line
     # answers a few ms later, so the window 250-350 ms is quiet while the command in it
