@@ -177,9 +177,11 @@ def triangle_weights(current_a: np.ndarray, direction: int, peaks_a: tuple[float
     experiment 2 and its rise from a minimum at 0 A. Falling: the fall from the top of
     experiment 1 (where its first peak is the top), the falls top -> minimum of experiment
     2 and its final fall to 0 A. Weighting one traversal's samples by these counts gives
-    the fit the triangles give, up to noise.
+    the fit the triangles give, up to noise. A measured current beyond the triangles'
+    range (0 .. ``top_a``: sensor noise at the top or at 0 A) counts as at its end, so no
+    sample weighs zero.
     """
-    c = np.asarray(current_a, dtype=float)
+    c = np.clip(np.asarray(current_a, dtype=float), 0.0, top_a)
     if direction > 0:
         ends = [float(p) for p in peaks_a] + [top_a]
         ends += [top_a for m in minima_a if m <= 1e-9]

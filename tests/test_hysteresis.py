@@ -220,6 +220,25 @@ def test_triangle_weights_count_the_traversals():
     np.testing.assert_array_equal(triangle_weights(c, -1, peaks, minima, 1.2), [4, 4, 5, 5])
 
 
+def test_a_noisy_current_feedback_beyond_the_triangles_still_weighs():
+    # a current sensor with 10 mA of noise reads above the top peak and below 0 A: those
+    # samples weighed zero and the fit refused them ("weights must be positive"), so a
+    # campaign on BenchConfig(current_noise_a=0.01) ended in a traceback
+    from identification.hysteresis_quick import characterise_valve_quick, triangle_weights
+    from plant import BenchConfig
+
+    peaks, minima = (1.2, 0.9, 0.6), (0.0, 0.3, 0.6)
+    c = np.array([-0.004, 0.3, 1.15, 1.204])
+    assert np.all(triangle_weights(c, 1, peaks, minima, 1.2) >= 1)
+    assert np.all(triangle_weights(c, -1, peaks, minima, 1.2) >= 1)
+    np.testing.assert_array_equal(triangle_weights(c, 1, peaks, minima, 1.2)[1:3], [5, 3])
+    quiet = characterise_valve_quick(make_bench(seed=3))
+    noisy = characterise_valve_quick(make_bench(BenchConfig(current_noise_a=0.01), seed=3))
+    assert noisy.kiss_pressure_bar == pytest.approx(quiet.kiss_pressure_bar, abs=0.1)
+    c = np.linspace(0.4, 1.1, 50)
+    assert np.abs(noisy.ascending.pressure(c) - quiet.ascending.pressure(c)).max() < 0.2
+
+
 @pytest.fixture(scope="module")
 def play_quick() -> ValveCharacterisation:
     from identification.hysteresis_quick import characterise_valve_quick
