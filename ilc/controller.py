@@ -171,6 +171,7 @@ class LearningController:
         self.refused_measurements = 0
         """Engagements whose measurement the plausibility layer refused."""
         self._last_measurement: Measurement | None = None
+        self._last_command: np.ndarray | None = None  # the command of _last_measurement
         self.ramp_samples = int(config.lp.n_contact)
         """N of the next plan: samples of the pressure ramp from contact to K1*
         (:class:`~ilc.config.JerkGuard` lengthens it)."""
@@ -546,8 +547,10 @@ class LearningController:
         ts = self.sample_time_s
         check = check_measurement(measurement, command=plan.command, command_sample_time_s=ts,
                                   command_kind=self.config.command_kind,
-                                  previous=self._last_measurement)
+                                  previous=self._last_measurement,
+                                  previous_command=self._last_command)
         self._last_measurement = measurement
+        self._last_command = np.array(plan.command, dtype=float)
         if check.refused:
             log.warning("measurement refused, models and learning laws left unchanged: %s",
                         check.summary())

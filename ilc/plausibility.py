@@ -352,6 +352,8 @@ class _Checker:
         self.n = m.t.size
         self.x = {ch: np.array(getattr(m, ch), dtype=float) for ch in CHANNELS}
         self.findings: list[Finding] = []
+        self.compare_from = 0
+        """First sample compared with the previous record (where the commands differ)."""
 
     def s(self, seconds: float) -> int:
         """A duration in samples (at least 1)."""
@@ -643,11 +645,12 @@ class _Checker:
             factor = 1 if speed or not self.below_resolution(ch) else \
                 self.lim.quantised_frozen_factor
             hit = None
-            if prev is not None:
+            k0 = self.compare_from
+            if prev is not None and k0 < min(x.size, len(getattr(prev, ch))):
                 y = np.asarray(getattr(prev, ch), dtype=float)
-                hit = self._equal_run(x[:y.size], y[:x.size], speed, factor)
+                hit = self._equal_run(x[k0:y.size], y[k0:x.size], speed, factor)
                 if hit is not None:
-                    a, b = hit
+                    a, b = hit[0] + k0, hit[1] + k0
                     self.add(ch, "frozen", a, b, "refused", f"{b - a} samples equal to the "
                              "previous record")
                     continue
@@ -789,6 +792,7 @@ def _command_on_grid(command, command_sample_time_s, n: int, ts: float) -> np.nd
 def check_measurement(m: Measurement, *, command: np.ndarray | None = None,
                       command_sample_time_s: float | None = None,
                       command_kind: str = "pressure", previous: Measurement | None = None,
+                      previous_command: np.ndarray | None = None,
                       limits: PlausibilityLimits = PlausibilityLimits()
                       ) -> PlausibilityReport:
     """Check one engagement's measurement; repair what can be repaired, say what was done.
@@ -807,6 +811,12 @@ def check_measurement(m: Measurement, *, command: np.ndarray | None = None,
         What the command is.
     previous : Measurement, optional
         The previous engagement's (raw) measurement, for the frozen-record test.
+    previous_command : array_like, optional
+        The command of ``previous`` (same kind and sample time as ``command``). With it the
+        two records are compared only from the first sample at which the two commands
+        differ: up to there a deterministic, noise-free bench (a simulator) repeats its
+        record to the bit, and under the same command throughout it is not compared at
+        all (a frozen sensor is then not seen by this test).
     limits : PlausibilityLimits
         Thresholds.
 
@@ -842,6 +852,10 @@ def check_measurement(m: Measurement, *, command: np.ndarray | None = None,
             raise ValueError(f"the record spans {n * ts:g} s, the command {span:g} s: the "
                              "measurement is not of this command (or not on its time base)")
     c = _Checker(m, u, command_kind, previous, limits)
+    if previous is not None and previous_command is not None and u is not None:
+        u_prev = _command_on_grid(previous_command, command_sample_time_s, n, ts)
+        differs = np.flatnonzero(u != u_prev)
+        c.compare_from = int(differs[0]) if differs.size else n
     for ch in CHANNELS:
         c.nan(ch)
     for ch in (*SPEEDS, "pressure_bar"):

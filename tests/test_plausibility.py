@@ -365,6 +365,43 @@ def test_a_quiet_sensor_read_in_coarse_steps_is_neither_stuck_nor_frozen():
         assert ("pressure_bar", "stuck") in [(f.channel, f.kind) for f in report.findings]
 
 
+NOISE_FREE = BenchConfig(pressure_noise_bar=0.0, pressure_resolution_bar=0.0)
+"""A simulated bench without pressure noise or quantisation: deterministic to the bit."""
+
+
+def test_a_deterministic_bench_repeating_itself_is_not_frozen():
+    # under a command equal to the previous one up to 0.6 s, a noise-free bench repeats its
+    # record to the bit up to there (and with the campaign's commands, which share a long
+    # start, 6 of 13 engagements were refused as frozen, 1380-1550 samples)
+    a = _ramp([(0, 8.0), (0.1, 8.0), (0.101, 4.2), (0.3, 4.3), (0.45, 6.5), (0.6, 6.5),
+               (1.1, 12.0), (1.5, 12.0)])
+    b = a.copy()
+    b[60:] = np.minimum(b[60:] + 0.5, 12.0)
+    bench = _bench(NOISE_FREE, "pressure")
+    first = bench.engage(a, TS, kind="pressure")
+    for cmd in (a, b):
+        e = bench.engage(cmd, TS, kind="pressure")
+        kw = dict(command=cmd, command_sample_time_s=TS, command_kind="pressure",
+                  previous=first.measurement)
+        assert check_measurement(e.measurement, **kw, previous_command=a).verdict == "ok"
+        if cmd is a:  # without the previous command the repeat looked frozen
+            assert "frozen" in [f.kind for f in check_measurement(e.measurement, **kw).findings]
+    # the previous record replayed under the second command is still refused
+    replay = check_measurement(first.measurement, command=b, command_sample_time_s=TS,
+                               command_kind="pressure", previous=first.measurement,
+                               previous_command=a)
+    assert ("pressure_bar", "frozen") in [(f.channel, f.kind) for f in replay.findings]
+
+
+def test_a_campaign_on_a_noise_free_bench_refuses_nothing():
+    from experiments.campaign import new_campaign, run_campaign
+
+    bench, state = new_campaign(iterations=12, temperature_c=40.0, inertia_kgm2=8.4,
+                                bench_config=NOISE_FREE, seed=1)
+    state = run_campaign(bench, state=state, plots=False)
+    assert state.controller.refused_measurements == 0
+
+
 def test_a_command_step_at_the_end_of_a_quiet_window_is_not_a_stuck_pressure():
     # held-out plant 005's plans release to 0 bar, then fill again at 0.34 s: the line
     # answers a few ms later, so the window 250-350 ms is quiet while the command in it
