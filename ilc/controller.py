@@ -171,6 +171,7 @@ class LearningController:
         self.refused_measurements = 0
         """Engagements whose measurement the plausibility layer refused."""
         self._last_measurement: Measurement | None = None
+        self._last_updates: dict[str, str] = {}  # the last learn()'s model-update messages
         self._last_command: np.ndarray | None = None  # the command of _last_measurement
         self.ramp_samples = int(config.lp.n_contact)
         """N of the next plan: samples of the pressure ramp from contact to K1*
@@ -368,8 +369,15 @@ class LearningController:
         is clipped to the actuator's range before it leaves.
         """
         if self.models is None:
+            hint = ""
+            if any("input is constant" in str(v) for v in self._last_updates.values()):
+                hint = ("; its pressure did not change while the clutch slipped (it locked "
+                        "before the profile's steps: a light load or a strong clutch?), so "
+                        "no slip model can be fitted and a repeat gives none either: give "
+                        "[controller.feedforward] segments a shorter fill and lower, earlier "
+                        "steps, so that the clutch slips through them")
             log.warning("no models yet (the feed-forward engagement gave none): repeating "
-                        "the feed-forward engagement")
+                        "the feed-forward engagement%s", hint)
             return self._guard(Plan(result=None, used=None,
                                     command=self.feedforward_plan().command, fallback=True))
         budget = self.config.solver.plan_budget_s
@@ -592,6 +600,7 @@ class LearningController:
             switch = self._switch_index(None if used is None else int(used.k1), t_start)
             updates = ({"all": switch} if isinstance(switch, str)
                        else self.bank.update(u, p, s, switch))
+            self._last_updates = dict(updates)
             self._say_driveline()
         return self._report(plan, t_start, s1, fits, time.perf_counter() - t0, updates,
                             before=before)

@@ -404,3 +404,20 @@ def test_summary_names_tooth_wheels_where_the_campaign_did_not_converge(preset, 
     twin = LearningController.from_state_dict(
         json.loads(json.dumps(st.controller.state_dict())))
     assert twin.period_timed_speeds is period_timed
+
+
+def test_a_feed_forward_that_cannot_identify_the_slip_says_why(caplog):
+    # a 2 kg m2 load locks within the default profile's first hold: the slip phase sees a
+    # constant pressure, no slip model can be fitted, and the feed-forward repeats forever;
+    # the warning says why and what to change (a gentler profile gives models there)
+    import logging
+
+    from experiments.campaign import new_campaign, run_campaign
+
+    bench, state = new_campaign(iterations=2, temperature_c=40.0, inertia_kgm2=2.0, seed=0)
+    with caplog.at_level(logging.WARNING, logger="ilc"):
+        state = run_campaign(bench, state=state, plots=False)
+    assert state.controller.models is None
+    said = [r.getMessage() for r in caplog.records if "no models yet" in r.getMessage()]
+    assert said and all("did not change while the clutch slipped" in m for m in said)
+    assert "[controller.feedforward]" in said[0]
