@@ -135,6 +135,9 @@ MAX_ORDER = 1000
 beyond this every simulation is a matter of minutes)."""
 MAX_DELAY = 10_000
 """Largest delay ``nk``, samples."""
+MAX_STEP_SAMPLES = 10_000_000
+"""Longest :meth:`OutputErrorModel.step_response`, samples (80 MB of float64; an engagement
+has a few hundred): a longer one is a typo, not a request for terabytes."""
 
 
 def integer_in(value: Any, name: str, low: int, high: int) -> int:
@@ -600,11 +603,10 @@ class OutputErrorModel:
         """Deviation output ``y - y_offset`` for an input step of ``amplitude`` at ``k = 0``.
 
         The system starts at rest; ``u - u_offset = amplitude`` for ``k >= 0``. Returns the
-        first ``n`` samples (the first ``nk`` are 0).
+        first ``n`` samples (the first ``nk`` are 0), ``n`` at most :data:`MAX_STEP_SAMPLES`.
         """
-        if isinstance(n, bool) or int(n) != n or n < 1:
-            raise ValueError(f"n must be a positive integer, got {n!r}")
-        u = np.full(int(n), self._u_offset + float(amplitude))
+        n = integer_in(n, "n", 1, MAX_STEP_SAMPLES)
+        u = np.full(n, self._u_offset + finite_real(amplitude, "amplitude"))
         return self.simulate(u) - self._y_offset
 
     # ------------------------------------------------------------------ analysis

@@ -113,6 +113,21 @@ def test_a_model_names_what_is_wrong(kwargs, match):
         OutputErrorModel(**kwargs)
 
 
+@pytest.mark.parametrize(("n", "amplitude", "match"), [
+    (10**12, 1.0, "n must be an integer in \\[1, 10000000\\]"),
+    (0, 1.0, "n must be an integer"),
+    (2.5, 1.0, "n must be an integer"),
+    (True, 1.0, "n must be an integer"),
+    (10, float("nan"), "amplitude must be a finite number"),
+])
+def test_a_step_response_names_what_is_wrong(n, amplitude, match):
+    # 10**12 samples asked numpy for 7 TiB (a MemoryError); a NaN step gave NaN samples
+    m = OutputErrorModel([0.1, 0.05], [-0.9], 1)
+    with pytest.raises(ValueError, match=match):
+        m.step_response(n, amplitude)
+    assert m.step_response(3.0).tolist() == pytest.approx([0.0, 0.1, 0.24])
+
+
 def test_a_model_keeps_its_own_copy_and_a_scalar_numerator():
     b = np.array([0.1, 0.2])
     m = OutputErrorModel(b, [-0.5], 1)
