@@ -827,41 +827,61 @@ class LearningController:
 
         if not isinstance(state, dict) or state.get("schema") != 1:
             raise ValueError("not a learning-controller state of schema 1")
+        at = "config"  # the key being read, named in the error
         try:
             ctl = cls(from_dict(ControllerConfig, state["config"], "controller"))
+            at = "gamma"
             ctl.gamma = float(state["gamma"])
+            at = "p1_bar"
             ctl.p1_bar = float(state["p1_bar"])
+            at = "last_s1"
             s1 = state["last_s1"]
             ctl._last_s1 = math.nan if s1 is None else float(s1)
+            at = "settled"
             ctl._settled = bool(state["settled"])
+            at = "inactive"
             ctl.inactive.update({k: int(v) for k, v in state["inactive"].items()})
+            at = "refused_measurements"
             ctl.refused_measurements = int(state["refused_measurements"])
+            at = "earliest_contact_s"
             ec = state["earliest_contact_s"]
             ctl._earliest_contact_s = math.nan if ec is None else float(ec)
+            at = "period_timed_speeds"
             ctl.period_timed_speeds = bool(state.get("period_timed_speeds", False))
+            at = "p1_secant"
             sec = state.get("p1_secant")  # absent in states written before it existed
             ctl._p1_secant = None if sec is None else (float(sec[0]), float(sec[1]),
                                                        float(sec[2]))
+            at = "bank"
             ctl.bank.load_state_dict(state["bank"])
             ctl.bank.version = int(state["bank"]["version"])
+            at = "feasible_params"
             fp = state["feasible_params"]
             ctl._feasible_params = None if fp is None else (float(fp[0]), float(fp[1]))
+            at = "feasible_models"
             fm = state["feasible_models"]
             ctl._feasible_models = None if fm is None else (int(fm["version"]), fm["state"])
+            at = "last_feasible"
             lf = state["last_feasible"]
             ctl.last_feasible = None if lf is None else LowLevelResult.from_dict(lf)
+            at = "k1_previous"
             k1 = state["k1_previous"]
             ctl.optimizer._k1_previous = None if k1 is None else int(k1)
+            at = "ramp_samples"
             ctl.ramp_samples = int(state.get("ramp_samples", ctl.config.lp.n_contact))
+            at = "lp_sddot_max_per_s2"
             ctl.lp_sddot_max_per_s2 = float(state.get("lp_sddot_max_per_s2",
                                                       ctl.config.lp.sddot_max_per_s2))
+            at = "gamma_signs"
             gs = state.get("gamma_signs", [0, 0])
             ctl._gamma_signs = (int(gs[0]), int(gs[1]))
+            at = "ramp_samples and lp_sddot_max_per_s2"
             ctl.lp_spec()  # the LP the state asks for must be one (N, the slip bound)
         except (KeyError, TypeError, IndexError, AttributeError) as exc:
-            raise ValueError(f"incomplete learning-controller state: {exc!r}") from None
+            raise ValueError(f"incomplete learning-controller state at {at!r}: "
+                             f"{exc!r}") from None
         except ValueError as exc:
-            raise ValueError(f"unusable learning-controller state: {exc}") from None
+            raise ValueError(f"unusable learning-controller state at {at!r}: {exc}") from None
         if not (math.isfinite(ctl.gamma) and ctl.gamma > 0 and math.isfinite(ctl.p1_bar)):
             raise ValueError(f"learning-controller state with gamma={ctl.gamma!r}, "
                              f"p1_bar={ctl.p1_bar!r}")

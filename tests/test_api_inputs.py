@@ -60,6 +60,21 @@ def test_a_state_that_would_poison_later_plans_is_refused(started, change, match
         LearningController.from_state_dict(state)
 
 
+@pytest.mark.parametrize(("key", "value"), [
+    ("gamma", "text"), ("k1_previous", [1, 2]), ("ramp_samples", None),
+    ("lp_sddot_max_per_s2", {"a": 1}), ("gamma_signs", None), ("inactive", [1, 2]),
+    ("feasible_models", {"version": {"a": 1}, "state": {}}), ("p1_secant", "x"),
+])
+def test_a_state_of_the_wrong_type_names_its_key(started, key, value):
+    # these were "could not convert string to float: 'text'" or a TypeError's repr, with
+    # no word of which of the state's 19 keys held it
+    ctl, _, _ = started
+    state = copy.deepcopy(ctl.state_dict())
+    state[key] = value
+    with pytest.raises(ValueError, match=f"learning-controller state at '{key}'"):
+        LearningController.from_state_dict(state)
+
+
 def test_the_optimizer_solves_only_k1_in_its_bracket(started):
     ctl, _, _ = started
     spec = ctl.optimizer.spec
