@@ -274,8 +274,8 @@ def write_report(sweep_dir: str | Path) -> Path:
     if (d / "sweep.json").exists():
         try:
             settings = json.loads((d / "sweep.json").read_text())
-        except (ValueError, RecursionError):  # RecursionError: nested too deep
-            settings = {}
+        except (OSError, ValueError, RecursionError):  # unreadable (a folder), not JSON, or
+            settings = {}  # nested too deep: the report is written without the settings
         if not isinstance(settings, dict):
             settings = {}
         if not isinstance(settings.get("wall_s", 0.0), int | float):

@@ -240,6 +240,16 @@ def test_report_counts_the_plants_whose_driveline_mode_was_seen(tmp_path):
     assert "| `plant_001` | ok | - | 0.900 | 1500 | - |" in text
 
 
+def test_a_sweep_json_that_cannot_be_read_leaves_the_settings_out(tmp_path, capsys):
+    # a folder named sweep.json ended the command with exit 1 ("Is a directory"), where a
+    # sweep.json that is not JSON is skipped
+    _write_sweep_csv(tmp_path, _random_rows([None, 11.04]))
+    (tmp_path / "sweep.json").mkdir()
+    assert main(["report", "--sweep", str(tmp_path)]) == 0
+    assert "plant_001" in (tmp_path / "report.md").read_text()
+    assert capsys.readouterr().err == ""
+
+
 def test_a_convergence_at_an_iteration_never_run_is_no_success():
     from experiments.report import is_success
 
