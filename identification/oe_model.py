@@ -223,10 +223,27 @@ def initial_state(num: np.ndarray, den: np.ndarray, y_past_dev: ArrayLike,
     :meth:`OutputErrorModel.state_from_past`. Compiled: the same sum in the same order
     (:func:`identification._kernels.initial_state`, which the estimator's passes call).
     """
-    def arr(x: ArrayLike) -> np.ndarray:
-        return np.ascontiguousarray(np.asarray(x, dtype=float).ravel())
+    def arr(x: ArrayLike, name: str) -> np.ndarray:
+        try:
+            a = np.asarray(x)
+            ok = a.ndim == 1 and a.dtype.kind in "biuf"
+            a = np.ascontiguousarray(a, dtype=float) if ok else a
+        except (TypeError, ValueError):
+            ok = False
+        if not ok or not np.all(np.isfinite(a)):
+            raise ValueError(f"{name} must be a 1-D array of finite real numbers, got {x!r}")
+        return a
 
-    return _kernels.initial_state(arr(num), arr(den), arr(y_past_dev), arr(u_past_dev))
+    num_, den_ = arr(num, "num"), arr(den, "den")
+    yp, up = arr(y_past_dev, "y_past_dev"), arr(u_past_dev, "u_past_dev")
+    if num_.size < 1 or den_.size != num_.size:
+        raise ValueError(f"num and den must have the same length (at least 1), got "
+                         f"{num_.size} and {den_.size}")
+    n = num_.size - 1
+    if yp.size > n or up.size > n:
+        raise ValueError(f"y_past_dev and u_past_dev hold at most len(num) - 1 = {n} past "
+                         f"values, got {yp.size} and {up.size}")
+    return _kernels.initial_state(num_, den_, yp, up)
 
 
 def stabilized_f(f: np.ndarray, radius: float) -> np.ndarray:

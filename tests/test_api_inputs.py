@@ -143,6 +143,29 @@ def test_a_step_response_names_what_is_wrong(n, amplitude, match):
     assert m.step_response(3.0).tolist() == pytest.approx([0.0, 0.1, 0.24])
 
 
+def test_initial_state_checks_what_its_kernel_would_read_past():
+    # the compiled kernel indexes den and the past values by num's length: a short den
+    # returned [0.35, 0.15, 0.05] read from beyond the array (the state is [1, -0.1, 0])
+    from identification.oe_model import filter_coefficients, initial_state
+
+    num, den = filter_coefficients(np.array([0.1, 0.05]), np.array([-0.9, 0.1]), 1)
+    good = initial_state(num, den, [1.0, 1.0], [1.0, 1.0])
+    # at rest at 1 before k = 0: x1 = (0.9 + 0.1) + (-0.1 + 0.05), x2 = -0.1 + 0.05
+    assert good.tolist() == pytest.approx([0.95, -0.05])
+    m = OutputErrorModel([0.1, 0.05], [-0.9, 0.1], 1)
+    np.testing.assert_array_equal(good, m.state_from_past([1.0, 1.0], [1.0, 1.0]))
+    for args, match in [
+        ((num, den[:1], [1.0, 1.0], [1.0, 1.0]), "same length"),
+        (([], [], [], []), "same length"),
+        ((num, den, [np.nan, 1.0], [1.0, 1.0]), "y_past_dev must be a 1-D array of finite"),
+        ((num, den, [1.0] * 5, [1.0, 1.0]), "at most len\\(num\\) - 1 = 2"),
+        ((num, den, [[1.0, 1.0]], [1.0, 1.0]), "y_past_dev must be a 1-D"),
+        ((num, den, [1.0, 1.0], "ab"), "u_past_dev must be a 1-D"),
+    ]:
+        with pytest.raises(ValueError, match=match):
+            initial_state(*args)
+
+
 def test_a_model_keeps_its_own_copy_and_a_scalar_numerator():
     b = np.array([0.1, 0.2])
     m = OutputErrorModel(b, [-0.5], 1)
