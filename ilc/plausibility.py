@@ -772,17 +772,24 @@ def _validate(m: Measurement) -> dict[str, np.ndarray]:
     return arrays
 
 
-def _command_on_grid(command, command_sample_time_s, n: int, ts: float) -> np.ndarray | None:
+def _command_on_grid(command, command_sample_time_s, n: int, ts: float,
+                     name: str = "command") -> np.ndarray | None:
+    """``command`` (one value per ``command_sample_time_s``, held) on the record's grid of
+    ``n`` samples of ``ts``; beyond its end it holds its last value. None for None."""
     if command is None:
         return None
     try:
-        u = np.asarray(command, dtype=float).ravel()
+        raw = np.asarray(command)
         cts = float(command_sample_time_s)
     except (TypeError, ValueError):
-        raise ValueError("command must be numbers and command_sample_time_s a number "
+        raise ValueError(f"{name} must be numbers and command_sample_time_s a number "
                          "(required with a command)") from None
+    if raw.ndim != 1 or raw.dtype.kind not in "biuf":
+        raise ValueError(f"{name} must be a 1-D array of real numbers, got "
+                         f"{raw.ndim}-D {raw.dtype}")
+    u = raw.astype(float)
     if u.size == 0 or not np.all(np.isfinite(u)):
-        raise ValueError("command must be non-empty and finite")
+        raise ValueError(f"{name} must be non-empty and finite")
     if not (math.isfinite(cts) and cts > 0):
         raise ValueError(f"command_sample_time_s must be > 0, got {command_sample_time_s!r}")
     idx = np.minimum((np.arange(n) * ts / cts + 1e-9).astype(int), u.size - 1)
@@ -812,11 +819,12 @@ def check_measurement(m: Measurement, *, command: np.ndarray | None = None,
     previous : Measurement, optional
         The previous engagement's (raw) measurement, for the frozen-record test.
     previous_command : array_like, optional
-        The command of ``previous`` (same kind and sample time as ``command``). With it the
-        two records are compared only from the first sample at which the two commands
-        differ: up to there a deterministic, noise-free bench (a simulator) repeats its
-        record to the bit, and under the same command throughout it is not compared at
-        all (a frozen sensor is then not seen by this test).
+        The command of ``previous`` (same kind and sample time as ``command``; a shorter
+        one holds its last value). With it the two records are compared only from the
+        first sample at which the two commands differ: up to there a deterministic,
+        noise-free bench (a simulator) repeats its record to the bit, and under the same
+        command throughout it is not compared at all (a frozen sensor is then not seen by
+        this test). Needs ``previous`` and ``command``.
     limits : PlausibilityLimits
         Thresholds.
 
@@ -852,8 +860,12 @@ def check_measurement(m: Measurement, *, command: np.ndarray | None = None,
             raise ValueError(f"the record spans {n * ts:g} s, the command {span:g} s: the "
                              "measurement is not of this command (or not on its time base)")
     c = _Checker(m, u, command_kind, previous, limits)
+    if previous_command is not None and (previous is None or u is None):
+        raise ValueError("previous_command is the command of previous: it needs previous "
+                         "and command")
     if previous is not None and previous_command is not None and u is not None:
-        u_prev = _command_on_grid(previous_command, command_sample_time_s, n, ts)
+        u_prev = _command_on_grid(previous_command, command_sample_time_s, n, ts,
+                                  "previous_command")
         differs = np.flatnonzero(u != u_prev)
         c.compare_from = int(differs[0]) if differs.size else n
     for ch in CHANNELS:

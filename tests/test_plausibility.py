@@ -492,3 +492,29 @@ def test_replay_candidate_lags_find_what_every_lag_finds():
         assert chk._replay(x) == want, case
         found += want is not None
     assert 20 <= found <= 45  # the planted replays are found, the noise alone is not
+
+
+def test_a_previous_command_that_is_not_one_is_named():
+    # a 2-D previous command was flattened and used, text parsed, and a NaN one blamed on
+    # "command"; given without the previous record it was ignored
+    a = _ramp([(0, 8.0), (0.1, 8.0), (0.101, 4.2), (0.3, 4.3), (0.45, 6.5), (0.6, 6.5),
+               (1.1, 12.0), (1.5, 12.0)])
+    bench = _bench(NOISE_FREE, "pressure")
+    first, e = bench.engage(a, TS, kind="pressure"), bench.engage(a, TS, kind="pressure")
+    kw = dict(command=a, command_sample_time_s=TS, command_kind="pressure",
+              previous=first.measurement)
+    for bad, match in [(np.stack([a, a]), "previous_command must be a 1-D array of real"),
+                       (a.astype(str), "previous_command must be a 1-D array of real"),
+                       (a + 0j, "previous_command must be a 1-D array of real"),
+                       (np.full(a.size, np.nan), "previous_command must be non-empty"),
+                       (np.zeros(0), "previous_command must be non-empty")]:
+        with pytest.raises(ValueError, match=match):
+            check_measurement(e.measurement, **kw, previous_command=bad)
+    with pytest.raises(ValueError, match="needs previous and command"):
+        check_measurement(e.measurement, command=a, command_sample_time_s=TS,
+                          previous_command=a)
+    with pytest.raises(ValueError, match="command must be a 1-D array of real"):
+        check_measurement(e.measurement, **{**kw, "command": np.stack([a, a])})
+    # a shorter previous command holds its last value: the same as the whole one here
+    assert check_measurement(e.measurement, **kw, previous_command=a[:-5]).verdict == "ok"
+
