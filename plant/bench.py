@@ -211,6 +211,8 @@ class SimulatedBench:
                 p_meas[k] = p_k
                 raw = loop.step(targets[k], p_k, ts)
                 try:
+                    if isinstance(raw, str | bytes | bool | np.bool_):
+                        raise TypeError  # float("0.5") and float(True) would pass
                     c = float(raw)
                 except (TypeError, ValueError):
                     raise ValueError(f"the pressure loop {type(loop).__name__}.step returned "
@@ -246,6 +248,9 @@ class SimulatedBench:
             if hook is None:
                 return None
             fn, st, prm, held = hook.function, hook.state, hook.params, hook.held
+            if any(isinstance(v, str | bytes | bool | np.bool_)
+                   for v in (hook.aux, hook.current_max_a)):
+                raise TypeError("aux and current_max_a must be numbers, not text or bool")
             aux, i_max = float(hook.aux), float(hook.current_max_a)
         except Exception as exc:  # noqa: BLE001 - the loop's own code
             return self._refuse_hook(loop, f"compiled_step raised {type(exc).__name__}: {exc}")

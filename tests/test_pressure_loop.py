@@ -821,3 +821,36 @@ def test_loops_without_a_usable_compiled_step_run_in_python(char, caplog, kernel
         assert len(warned) == (1 if make is BadHook else 0), make
         _assert_same(got, _engagements(make(char), None, cmds + cmds, python=True))
     assert not kernel_calls
+
+
+def test_a_current_of_text_or_bool_is_no_current(char, caplog, kernel_calls):
+    """float("0.5") and float(True) made a loop's text or bool a current of 0.5 or 1 A, and a
+    hook's text or bool current limit a number; both are refused now."""
+    class Text:
+        def reset(self):
+            pass
+
+        def step(self, target_bar, measured_bar, dt_s):
+            return "0.5"
+
+    class Flag(Text):
+        def step(self, target_bar, measured_bar, dt_s):
+            return True
+
+    for loop in (Text(), Flag()):
+        with pytest.raises(ValueError, match="not a current in A"):
+            make_bench(pressure_loop=loop, seed=1).engage(np.full(80, 6.0), 0.01,
+                                                           kind="pressure")
+
+    class TextLimit(CompoundLoop):
+        def compiled_step(self, dt_s):
+            return super().compiled_step(dt_s)._replace(current_max_a="1.2")
+
+    cmds = _commands()[:1]
+    with caplog.at_level(logging.WARNING, logger="plant"):
+        got = _engagements(TextLimit(char), None, cmds, python=False)
+    assert any("compiled step not used" in r.getMessage() and "text or bool" in r.getMessage()
+               for r in caplog.records)
+    _assert_same(got, _engagements(TextLimit(char), None, cmds, python=True))
+    assert not kernel_calls
+
