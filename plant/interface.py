@@ -253,7 +253,11 @@ class PressureLoop(Protocol):
     (logged once), means: call ``step`` at every sample. The bench uses the hook only where
     the loop's class defines ``compiled_step``, so a wrapper that forwards attributes to a
     loop runs its own ``step``; a loop whose ``step`` differs from ``function`` must not
-    offer one.
+    offer one. ``function`` is the loop's own code, trusted as ``step`` is: the bench checks
+    the hook's types and layout but cannot know which elements of ``state`` and ``params``
+    the function reads, and numba checks no index unless told to; an exception it raises
+    ends the engagement, as one from ``step`` does. Compile it with ``boundscheck=True``
+    while writing it.
     """
 
     def reset(self) -> None:
