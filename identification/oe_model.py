@@ -316,9 +316,26 @@ def _stabilized_f_reference(coeffs: np.ndarray, radius: float) -> np.ndarray:
     return np.real(np.poly(_moved_poles(p, radius)))[1:]
 
 
+def _real(x: Any, name: str) -> np.ndarray:
+    """``x`` as a float array; ValueError naming ``name`` for text, complex numbers or other
+    things that are not real numbers (``np.asarray(x, dtype=float)`` parses ``"1"`` and drops
+    an imaginary part with only a warning)."""
+    try:
+        arr = np.asarray(x)
+        kind = arr.dtype.kind
+        if kind == "O" and any(isinstance(v, str | bytes | complex) for v in arr.flat):
+            kind = "U"
+        if kind in "biufO":
+            return arr.astype(float)
+    except (TypeError, ValueError):
+        pass
+    raise ValueError(f"{name} must be real numbers, got {x!r:.60}")
+
+
 def _as_1d_finite(x: Any, name: str, *, allow_empty: bool = False) -> np.ndarray:
-    """``x`` as a 1-D float array; ValueError naming ``name`` if it is not finite or not 1-D."""
-    arr = np.asarray(x, dtype=float)
+    """``x`` as a 1-D float array; ValueError naming ``name`` if it is not real numbers,
+    not finite or not 1-D."""
+    arr = _real(x, name)
     if arr.ndim != 1:
         raise ValueError(f"{name} must be a 1-D array, got shape {arr.shape}")
     if arr.size == 0 and not allow_empty:
@@ -332,7 +349,7 @@ def _past(value: ArrayLike | None, n: int, rest: float, name: str) -> np.ndarray
     """Past values as an array of length ``n`` (oldest first); ``None`` means at ``rest``."""
     if value is None:
         return np.full(n, rest)
-    arr = np.asarray(value, dtype=float)
+    arr = _real(value, name)
     if arr.ndim == 0:
         if not np.isfinite(arr):
             raise ValueError(f"{name} contains NaN or inf")
@@ -556,8 +573,8 @@ class OutputErrorModel:
         if x0 is not None:
             if y_past is not None or u_past is not None:
                 raise ValueError("give either x0 or y_past/u_past, not both")
-            zi = np.asarray(x0, dtype=float).reshape(-1)
-            if zi.size != self.order or not np.all(np.isfinite(zi)):
+            zi = _real(x0, "x0")
+            if zi.ndim != 1 or zi.size != self.order or not np.all(np.isfinite(zi)):
                 raise ValueError(f"x0 must be {self.order} finite values, got {np.shape(x0)}")
         else:
             zi = self.state_from_past(y_past, u_past)

@@ -166,6 +166,30 @@ def test_initial_state_checks_what_its_kernel_would_read_past():
             initial_state(*args)
 
 
+def test_signals_must_be_real_numbers():
+    # text was parsed ("1" -> 1.0), a complex signal lost its imaginary part with only a
+    # ComplexWarning, "abc" said "could not convert string to float" without a name, and
+    # an x0 of shape (1, 2) was reshaped
+    m = OutputErrorModel([0.1, 0.05], [-0.9], 1)
+    est = BatchRecursiveOE(nb=2, nf=1, nk=1)
+    ok = np.ones(50)
+    for call, match in [
+        (lambda: m.simulate(["1", "2"]), "u must be real numbers"),
+        (lambda: m.simulate(ok + 1j), "u must be real numbers"),
+        (lambda: m.simulate(ok, x0="abc"), "x0 must be real numbers"),
+        (lambda: m.simulate(ok, x0=np.zeros((1, 2))), "x0 must be 2 finite values"),
+        (lambda: m.simulate(ok, y_past=["1"]), "y_past must be real numbers"),
+        (lambda: est.update("abc", ok), "u must be real numbers"),
+        (lambda: est.update(ok, ok + 0j), "y must be real numbers"),
+    ]:
+        with pytest.raises(ValueError, match=match):
+            call()
+    # numbers held as objects, booleans and integers are still numbers
+    np.testing.assert_array_equal(m.simulate(np.array([1.0, 2.0], dtype=object)),
+                                  m.simulate([1.0, 2.0]))
+    np.testing.assert_array_equal(m.simulate([True, False]), m.simulate([1, 0]))
+
+
 def test_a_model_keeps_its_own_copy_and_a_scalar_numerator():
     b = np.array([0.1, 0.2])
     m = OutputErrorModel(b, [-0.5], 1)
