@@ -326,7 +326,7 @@ def _real(x: Any, name: str) -> np.ndarray:
         if kind == "O" and any(isinstance(v, str | bytes | complex) for v in arr.flat):
             kind = "U"
         if kind in "biufO":
-            return arr.astype(float)
+            return arr.astype(float, copy=False)
     except (TypeError, ValueError):
         pass
     raise ValueError(f"{name} must be real numbers, got {x!r:.60}")
