@@ -224,15 +224,7 @@ def initial_state(num: np.ndarray, den: np.ndarray, y_past_dev: ArrayLike,
     (:func:`identification._kernels.initial_state`, which the estimator's passes call).
     """
     def arr(x: ArrayLike, name: str) -> np.ndarray:
-        try:
-            a = np.asarray(x)
-            ok = a.ndim == 1 and a.dtype.kind in "biuf"
-            a = np.ascontiguousarray(a, dtype=float) if ok else a
-        except (TypeError, ValueError):
-            ok = False
-        if not ok or not np.all(np.isfinite(a)):
-            raise ValueError(f"{name} must be a 1-D array of finite real numbers, got {x!r}")
-        return a
+        return np.ascontiguousarray(_as_1d_finite(x, name, allow_empty=True))
 
     num_, den_ = arr(num, "num"), arr(den, "den")
     yp, up = arr(y_past_dev, "y_past_dev"), arr(u_past_dev, "u_past_dev")

@@ -157,10 +157,10 @@ def test_initial_state_checks_what_its_kernel_would_read_past():
     for args, match in [
         ((num, den[:1], [1.0, 1.0], [1.0, 1.0]), "same length"),
         (([], [], [], []), "same length"),
-        ((num, den, [np.nan, 1.0], [1.0, 1.0]), "y_past_dev must be a 1-D array of finite"),
+        ((num, den, [np.nan, 1.0], [1.0, 1.0]), "y_past_dev contains NaN"),
         ((num, den, [1.0] * 5, [1.0, 1.0]), "at most len\\(num\\) - 1 = 2"),
-        ((num, den, [[1.0, 1.0]], [1.0, 1.0]), "y_past_dev must be a 1-D"),
-        ((num, den, [1.0, 1.0], "ab"), "u_past_dev must be a 1-D"),
+        ((num, den, [[1.0, 1.0]], [1.0, 1.0]), "y_past_dev must be a 1-D array"),
+        ((num, den, [1.0, 1.0], "ab"), "u_past_dev must be real numbers"),
     ]:
         with pytest.raises(ValueError, match=match):
             initial_state(*args)
