@@ -97,6 +97,34 @@ def test_same_seed_same_numbers_and_resume_equals_uninterrupted(tmp_path):
     _same(_rows(full), _rows(resumed))
 
 
+
+def test_resume_after_several_engagements_equals_uninterrupted_to_the_solvers_last_bits(
+        tmp_path):
+    """Killed after 3 of 6 optimised engagements: the resumed campaign starts its LPs cold
+    where the uninterrupted one warm-starts them from its last answers, so the commands may
+    differ in their last bits (about 1e-13 relative, measured) and never by more than 1e-9;
+    the learning (gamma, p1, K1) and the measured figures follow them to the same 1e-9."""
+    def campaign(n):
+        return new_campaign(iterations=n, temperature_c=40.0, inertia_kgm2=8.4, seed=11)
+
+    bench, full = campaign(6)
+    run_campaign(bench, state=full, plots=False)
+    bench, part = campaign(3)
+    run_campaign(bench, state=part, out=tmp_path, plots=False)
+    bench, resumed = resume(tmp_path)
+    resumed.iterations = 6
+    run_campaign(bench, state=resumed, out=tmp_path, plots=False)
+    a, b = _rows(full), _rows(resumed)
+    assert len(a) == len(b) == 7
+    for ra, rb in zip(a, b, strict=True):
+        for k in ra:
+            va, vb = float(ra[k]), float(rb[k])
+            assert (math.isnan(va) and math.isnan(vb)) or va == pytest.approx(vb, rel=1e-9), k
+    for i in range(4, 7):
+        key = f"it{i:02d}_command"
+        np.testing.assert_allclose(resumed.traces[key], full.traces[key], rtol=0,
+                                   atol=1e-9 * np.max(np.abs(full.traces[key])), err_msg=key)
+
 def test_cli_resume_continues_a_campaign(tmp_path):
     assert main(["campaign", "--iterations", "1", "--seed", "3", "--out", str(tmp_path),
                  "--quiet", "--no-plots"]) == 0
