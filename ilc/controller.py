@@ -183,6 +183,9 @@ class LearningController:
         """(sign of the last non-zero C of eq. 2, sign changes so far)."""
         self._driveline_said_hz: float | None = None
         """The driveline mode last warned about, Hz (:class:`~ilc.config.DrivelineCheck`)."""
+        self._issued: Plan | None = None
+        """The last plan from :meth:`plan` not yet learnt from: learn() takes a plan with a
+        low-level result only if it is this one (once)."""
 
     # -- what the plan is made of ---------------------------------------------------------
     @property
@@ -403,15 +406,20 @@ class LearningController:
             self._feasible_params = (self.gamma, self.p1_bar)
             if self._feasible_models is None or self._feasible_models[0] != self.bank.version:
                 self._feasible_models = (self.bank.version, self.bank.state_dict())
-            return self._guard(self._plan_from(res, res))
+            return self._issue(self._plan_from(res, res))
         if self.last_feasible is not None:
             log.warning("low level: %s (%s); keeping the last feasible command (K1*=%s)",
                         res.status, res.message, self.last_feasible.k1)
-            return self._guard(self._plan_from(res, self.last_feasible))
+            return self._issue(self._plan_from(res, self.last_feasible))
         log.warning("low level: %s (%s) and no feasible command yet; repeating the "
                     "feed-forward engagement%s", res.status, res.message, self._why_infeasible())
         return self._guard(Plan(result=res, used=None,
                                 command=self.feedforward_plan().command, fallback=True))
+
+    def _issue(self, plan: Plan) -> Plan:
+        """``plan`` guarded, remembered as the one learn() expects next."""
+        self._issued = self._guard(plan)
+        return self._issued
 
     def _why_infeasible(self) -> str:
         """What in the models makes every LP infeasible, where it can be named ('' if not).
@@ -552,11 +560,19 @@ class LearningController:
         if not isinstance(plan, Plan):
             raise ValueError(f"learn() needs the Plan whose command was applied (from plan() "
                              f"or feedforward_plan()), got {type(plan).__name__}")
+        if plan.used is not None:
+            # the laws step gamma and p1 from the plan's K1* and predictions: a plan learnt
+            # from twice would step them twice, another controller's from another model
+            if plan is not self._issued:
+                raise ValueError("learn() takes the last plan this controller's plan() gave, "
+                                 "once: this one was learnt from already, is an earlier "
+                                 "one, or is another controller's")
         ts = self.sample_time_s
         check = check_measurement(measurement, command=plan.command, command_sample_time_s=ts,
                                   command_kind=self.config.command_kind,
                                   previous=self._last_measurement,
                                   previous_command=self._last_command)
+        self._issued = None  # a measurement that is one: the plan is spent
         self._last_measurement = measurement
         self._last_command = np.array(plan.command, dtype=float)
         if check.refused:

@@ -769,6 +769,11 @@ def _validate(m: Measurement) -> dict[str, np.ndarray]:
         dt = np.diff(t)
         if np.any(dt <= 0) or np.ptp(dt) > 0.05 * float(np.median(dt)):
             raise ValueError("measurement time stamps must increase with a uniform step")
+        if abs(float(t[0])) > 0.5 * float(dt[0]):
+            # every time the controller learns (contact, lock-up) is read from t: a record
+            # on another origin would move them all and drive the laws the wrong way
+            raise ValueError(f"measurement time stamps start at {float(t[0]):g} s; they must "
+                             "start at 0 when the command starts (plant.interface)")
     return arrays
 
 

@@ -113,6 +113,49 @@ def test_a_dead_harness_and_a_record_of_another_command_are_not_learnt_from():
                              command_sample_time_s=0.01).verdict == "ok"
 
 
+def test_a_record_on_another_time_origin_is_not_one():
+    """Contact and lock-up are read from t: a record whose clock started 0.5 s before the
+    command would put the contact 0.5 s late and step 1/gamma the wrong way."""
+    late = _record()
+    late = dataclasses.replace(late, t=late.t + 0.5)
+    with pytest.raises(ValueError, match="start at 0.5 s; they must start at 0"):
+        check_measurement(late, command=np.full(30, 0.6), command_sample_time_s=0.01)
+    half = dataclasses.replace(_record(), t=_record().t + 0.0004)  # within half a sample
+    assert check_measurement(half, command=np.full(30, 0.6),
+                             command_sample_time_s=0.01).verdict == "ok"
+
+
+def test_learn_takes_each_plan_once_and_only_its_own():
+    """A plan learnt from twice would step gamma and p1 twice; an earlier plan or another
+    controller's carries another K1* and other predictions."""
+    from experiments.campaign import simulated_bench
+    from plant import BenchConfig
+
+    ctl, other = LearningController(), LearningController()
+    bench = simulated_bench(BenchConfig(), seed=0)
+    for c in (ctl, other):
+        ff = c.feedforward_plan()
+        c.initialise(ff, bench.engage(ff.command, c.sample_time_s, kind="pressure").measurement)
+    plan, foreign = ctl.plan(), other.plan()
+    m = bench.engage(plan.command, ctl.sample_time_s, kind="pressure").measurement
+    with pytest.raises(ValueError, match="another controller's"):
+        ctl.learn(foreign, m)
+    with pytest.raises(ValueError, match="start at"):  # a bad record does not spend the plan
+        ctl.learn(plan, dataclasses.replace(m, t=m.t + 1.0))
+    gamma = ctl.gamma
+    ctl.learn(plan, m)
+    assert ctl.gamma != gamma
+    gamma, p1 = ctl.gamma, ctl.p1_bar
+    with pytest.raises(ValueError, match="learnt from already"):
+        ctl.learn(plan, m)
+    assert (ctl.gamma, ctl.p1_bar) == (gamma, p1)
+    first, second = ctl.plan(), ctl.plan()
+    with pytest.raises(ValueError, match="an earlier"):
+        ctl.learn(first, m)
+    ctl.learn(second, bench.engage(second.command, ctl.sample_time_s,
+                                   kind="pressure").measurement)
+
+
 @pytest.mark.parametrize(("kwargs", "match"), [
     (dict(b=[[0.1, 0.2], [0.3, 0.4]], f=[-0.5]), "b must be 1-D"),
     (dict(b=["x"], f=[-0.5]), "b must be numbers"),
