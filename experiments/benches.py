@@ -331,7 +331,8 @@ class UserBench:
         if not isinstance(m, Measurement):
             raise BenchError(f"{who}: engage() returned no Measurement")
         try:
-            arrays = {f.name: np.asarray(getattr(m, f.name), dtype=float)
+            # copies: a bench may hand out views of buffers it reuses for the next record
+            arrays = {f.name: np.array(getattr(m, f.name), dtype=float)
                       for f in dataclasses.fields(m)}
         except (TypeError, ValueError):
             raise BenchError(f"{who}: the measurement's channels must be arrays of numbers"
@@ -445,6 +446,18 @@ def resume_user_bench(state, out: Path) -> UserBench:
                     "the uninterrupted run's)", module, factory)
     apply_command_range(bench, state.controller, f"{module}:{factory}")
     return UserBench(bench, m)
+
+
+def checked_bench(bench: Bench, meta: dict[str, Any]) -> Bench:
+    """``bench`` as a campaign runs it: the built-in simulated benches as they are, any other
+    through :class:`UserBench` (its records checked and copied to float arrays, its errors
+    one :class:`BenchError`), writing into ``meta`` as that does."""
+    from ilc.current_command import CurrentCommandBench
+    from plant.bench import SimulatedBench
+
+    if isinstance(bench, (SimulatedBench, CurrentCommandBench, UserBench)):
+        return bench
+    return UserBench(bench, meta)
 
 
 def new_user_campaign(spec: str, kwargs: dict[str, Any] | None = None, *, iterations: int = 12,

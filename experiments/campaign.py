@@ -178,13 +178,16 @@ def run_campaign(bench: Bench, controller: LearningController | None = None, *,
     Parameters
     ----------
     bench : plant.interface.Bench
-        Any bench: ``sample_time`` and ``engage(command, command_sample_time, *, kind)``.
+        Any bench: ``sample_time`` and ``engage(command, command_sample_time, *, kind)``;
+        one that is not the built-in simulated bench runs through
+        :class:`experiments.benches.UserBench` (a record off the protocol is a
+        ``BenchError``).
     controller : LearningController, optional
         The controller of a new campaign (default: the shipped default for a pressure
         command); ignored when ``state`` is given.
     iterations : int
         Optimised engagements after the feed-forward one (iteration 0); iterations 1..N.
-    out : Path, optional
+    out : Path or str, optional
         Result folder: a checkpoint after every engagement, the result files at the end.
     state : CampaignState, optional
         A campaign to continue (:func:`load_checkpoint`); the bench must be in the state
@@ -196,11 +199,15 @@ def run_campaign(bench: Bench, controller: LearningController | None = None, *,
     meta : dict, optional
         Campaign description for the result files (see :class:`CampaignState`).
     """
+    from experiments.benches import checked_bench
+
     if state is None:
         if iterations < 1:
             raise ValueError(f"iterations must be >= 1, got {iterations}")
         state = CampaignState(controller=controller or LearningController(),
                               iterations=iterations, meta=dict(meta or {}))
+    out = None if out is None else Path(out)
+    bench = checked_bench(bench, state.meta)
     ctl = state.controller
     _check_command_range(bench, state)
     kind = ctl.config.command_kind

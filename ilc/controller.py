@@ -13,7 +13,7 @@ from __future__ import annotations
 import logging
 import math
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, fields, replace
 
 import numpy as np
 
@@ -573,7 +573,11 @@ class LearningController:
                                   previous=self._last_measurement,
                                   previous_command=self._last_command)
         self._issued = None  # a measurement that is one: the plan is spent
-        self._last_measurement = measurement
+        # a copy: a bench may reuse the arrays it handed out, and the frozen test would
+        # then compare the next record with itself
+        self._last_measurement = replace(measurement, **{
+            f.name: np.array(getattr(measurement, f.name), dtype=float)
+            for f in fields(measurement)})
         self._last_command = np.array(plan.command, dtype=float)
         if check.refused:
             log.warning("measurement refused, models and learning laws left unchanged: %s",

@@ -135,6 +135,13 @@ FACTORIES = textwrap.dedent('''
                 m = dataclasses.replace(m, t=m.t * 1000.0)
             elif self.mode == "late":
                 m = dataclasses.replace(m, t=m.t + 5.0)
+            elif self.mode == "reuse":  # views of buffers the next engagement overwrites
+                if not hasattr(self, "_buf"):
+                    self._buf = {f.name: np.zeros(100_000) for f in dataclasses.fields(m)}
+                n = m.t.size
+                for f in dataclasses.fields(m):
+                    self._buf[f.name][:n] = getattr(m, f.name)
+                m = dataclasses.replace(m, **{k: v[:n] for k, v in self._buf.items()})
             return dataclasses.replace(e, measurement=m)
 
 
@@ -360,6 +367,31 @@ def test_list_channels_and_a_failing_get_state_still_run(factories, tmp_path, ca
         assert caplog.text.count("get_state() failed") == mode.startswith("state"), caplog.text
         assert caplog.text.count("the protocol asks for") == (mode == "long"), caplog.text
     assert [r["lp_status"] for r in state.rows] == ["feedforward", "optimal", "optimal"]
+
+
+def test_run_campaign_checks_any_bench_and_takes_a_folder_name(factories, tmp_path):
+    """Through the Python API (no --bench): a bench returning lists, or views of buffers it
+    overwrites at the next engagement, runs as the plain one does; ``out`` may be a str."""
+    from experiments.benches import load_bench
+    from experiments.campaign import run_campaign
+
+    def campaign(mode):
+        bench, _ = load_bench(f"{factories}:faulty", {"mode": mode})
+        return run_campaign(bench, iterations=2, out=str(tmp_path / mode), plots=False)
+
+    ref = campaign("none")
+    assert (tmp_path / "none" / "iterations.csv").is_file()
+    for mode in ("lists", "reuse"):
+        state = campaign(mode)
+        assert [r["max_abs_jerk_measured"] for r in state.rows] == \
+            [r["max_abs_jerk_measured"] for r in ref.rows], mode
+        assert state.controller.refused_measurements == 0, mode
+        for key in ("it00_measured_pressure_bar", "it01_measured_speed_out_rad_s"):
+            np.testing.assert_array_equal(state.traces[key], ref.traces[key], err_msg=mode)
+    bad, _ = load_bench(f"{factories}:faulty", {"mode": "late"})
+    from experiments.benches import BenchError
+    with pytest.raises(BenchError, match="time stamps run 5"):
+        run_campaign(bad, iterations=1, plots=False)
 
 
 @pytest.mark.parametrize(("arg", "needle"), [
