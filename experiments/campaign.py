@@ -389,7 +389,28 @@ def load_checkpoint(out: Path) -> CampaignState:
         format_summary(state, out)
     except _CRAFTED as exc:
         raise ValueError(f"{out}: unusable checkpoint ({type(exc).__name__}: {exc})") from None
+    _remember_last_record(state, out)
     return state
+
+
+def _remember_last_record(state: CampaignState, out: Path) -> None:
+    """Hand the controller the last engagement's record from the checkpoint's traces, for
+    its frozen-record test (the controller's state holds no records); logged and skipped
+    where the traces do not make one."""
+    from dataclasses import fields
+
+    from plant.interface import Measurement
+
+    if not state.rows:
+        return
+    prefix = f"it{len(state.rows) - 1:02d}_"
+    try:
+        m = Measurement(**{f.name: state.traces[f"{prefix}measured_{f.name}"]
+                           for f in fields(Measurement)})
+        state.controller.remember_record(m, state.traces[f"{prefix}command"])
+    except (KeyError, ValueError, TypeError) as exc:
+        log.info("%s: the last engagement's record is not in the checkpoint's traces (%s); "
+                 "the frozen-record test starts with the next engagement", out, exc)
 
 
 ITERATION_NUMBERING = ("iteration 0 is the feed-forward engagement, iterations 1..N the "

@@ -812,6 +812,22 @@ class LearningController:
                            measurement_refused=refused)
 
     # -- state ----------------------------------------------------------------------------
+    def remember_record(self, measurement: Measurement, command: np.ndarray) -> None:
+        """Take ``measurement`` and its ``command`` (command units, one value per
+        :attr:`sample_time_s`) as the engagement learnt from last.
+
+        The frozen-record test compares each record with the previous one; a controller
+        rebuilt by :meth:`from_state_dict` has none (the state holds no records), so a
+        campaign resumed from its checkpoint hands it the last engagement's record.
+        ``ValueError`` for a record or command that is not one.
+        """
+        check_measurement(measurement, command=command, command_sample_time_s=self.sample_time_s,
+                          command_kind=self.config.command_kind)
+        self._last_measurement = replace(measurement, **{
+            f.name: np.array(getattr(measurement, f.name), dtype=float)
+            for f in fields(measurement)})
+        self._last_command = np.array(command, dtype=float)
+
     def state_dict(self) -> dict:
         """Everything the controller has learned, JSON-safe (no pickle): configuration,
         gamma, p1, the three estimators, the last feasible plan and what it reverts to.

@@ -125,6 +125,27 @@ def test_resume_after_several_engagements_equals_uninterrupted_to_the_solvers_la
         np.testing.assert_allclose(resumed.traces[key], full.traces[key], rtol=0,
                                    atol=1e-9 * np.max(np.abs(full.traces[key])), err_msg=key)
 
+
+def test_a_resumed_campaign_still_sees_a_frozen_record(tmp_path):
+    """The controller's state holds no records: the checkpoint's last record is handed back
+    at a resume, so a bench that repeats that record to the bit at the next engagement is
+    refused as frozen, as it is in an uninterrupted campaign."""
+    from dataclasses import fields
+
+    from plant.interface import Measurement
+
+    bench, state = new_campaign(iterations=2, temperature_c=40.0, inertia_kgm2=8.4, seed=3)
+    run_campaign(bench, state=state, out=tmp_path, plots=False)
+    _, resumed = resume(tmp_path)
+    ctl = resumed.controller
+    repeat = Measurement(**{f.name: resumed.traces[f"it02_measured_{f.name}"]
+                            for f in fields(Measurement)})
+    report = ctl.learn(ctl.plan(), repeat)
+    assert report.measurement_refused
+    assert "frozen" in report.model_updates["all"]
+    fresh = LearningController.from_state_dict(ctl.state_dict())  # no record: not seen
+    assert not fresh.learn(fresh.plan(), repeat).measurement_refused
+
 def test_cli_resume_continues_a_campaign(tmp_path):
     assert main(["campaign", "--iterations", "1", "--seed", "3", "--out", str(tmp_path),
                  "--quiet", "--no-plots"]) == 0
