@@ -573,12 +573,7 @@ class LearningController:
                                   previous=self._last_measurement,
                                   previous_command=self._last_command)
         self._issued = None  # a measurement that is one: the plan is spent
-        # a copy: a bench may reuse the arrays it handed out, and the frozen test would
-        # then compare the next record with itself
-        self._last_measurement = replace(measurement, **{
-            f.name: np.array(getattr(measurement, f.name), dtype=float)
-            for f in fields(measurement)})
-        self._last_command = np.array(plan.command, dtype=float)
+        self._keep_record(measurement, plan.command)
         if check.refused:
             log.warning("measurement refused, models and learning laws left unchanged: %s",
                         check.summary())
@@ -823,6 +818,11 @@ class LearningController:
         """
         check_measurement(measurement, command=command, command_sample_time_s=self.sample_time_s,
                           command_kind=self.config.command_kind)
+        self._keep_record(measurement, command)
+
+    def _keep_record(self, measurement: Measurement, command: np.ndarray) -> None:
+        """A copy of the record and its command for the next frozen-record test (a bench
+        may reuse the arrays it handed out: the next record would be compared with itself)."""
         self._last_measurement = replace(measurement, **{
             f.name: np.array(getattr(measurement, f.name), dtype=float)
             for f in fields(measurement)})
