@@ -35,7 +35,7 @@ from experiments.metrics import (
     time_budget,
 )
 from experiments.results import engagement_arrays, save_csv, save_json, save_npz, tidy
-from experiments.validation import VALIDATION_COLUMNS
+from experiments.validation import VALIDATION_COLUMNS, planned_command
 from ilc.controller import LearningController, Plan
 from plant import BenchConfig, make_bench
 from plant.interface import Bench, Engagement
@@ -163,6 +163,13 @@ def _predictions(plan: Plan, prefix: str) -> dict[str, np.ndarray]:
             f"{prefix}predicted_position": r.position, f"{prefix}k1": np.asarray(r.k1)}
 
 
+def _planned(plan: Plan, prefix: str) -> dict[str, np.ndarray]:
+    """The controller's command: what its models take and it learnt from, in its command
+    unit (``itNN_command`` is what the bench was sent: the current of the paper's current
+    command, where the plan is in bar)."""
+    return {f"{prefix}planned_command": np.array(plan.command, dtype=float)}
+
+
 def _bench_state(bench: Bench) -> dict | None:
     get = getattr(bench, "get_state", None)
     return get() if callable(get) else None
@@ -221,6 +228,7 @@ def run_campaign(bench: Bench, controller: LearningController | None = None, *,
         row = _row(0, plan, e, report, state.jerk_limit)
         state.rows.append(row)
         state.traces.update(engagement_arrays(e, "it00_"))
+        state.traces.update(_planned(plan, "it00_"))
         state.feedforward_done = True
         _commit(state, bench, out)
         if progress:
@@ -238,6 +246,7 @@ def run_campaign(bench: Bench, controller: LearningController | None = None, *,
         state.rows.append(row)
         state.traces.update(engagement_arrays(e, f"it{i:02d}_"))
         state.traces.update(_predictions(plan, f"it{i:02d}_"))
+        state.traces.update(_planned(plan, f"it{i:02d}_"))
         state.done = i
         _commit(state, bench, out)
         if progress:
@@ -407,7 +416,7 @@ def _remember_last_record(state: CampaignState, out: Path) -> None:
     try:
         m = Measurement(**{f.name: state.traces[f"{prefix}measured_{f.name}"]
                            for f in fields(Measurement)})
-        state.controller.remember_record(m, state.traces[f"{prefix}command"])
+        state.controller.remember_record(m, planned_command(state.traces, len(state.rows) - 1))
     except (KeyError, ValueError, TypeError) as exc:
         log.info("%s: the last engagement's record is not in the checkpoint's traces (%s); "
                  "the frozen-record test starts with the next engagement", out, exc)

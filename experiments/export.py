@@ -361,6 +361,8 @@ def results_mat_content(state: Any, v: CampaignValidation) -> dict[str, Any]:
         if p + "command" in tr:
             s["command"] = np.asarray(tr[p + "command"], dtype=float)
             s["command_sample_time_s"] = float(tr[p + "command_sample_time_s"])
+        if p + "planned_command" in tr:
+            s["planned_command"] = np.asarray(tr[p + "planned_command"], dtype=float)
         s["measured"] = {k[len(p) + 9:]: np.asarray(a) for k, a in tr.items()
                          if k.startswith(p + "measured_")}
         truth = {f.name: np.asarray(tr[p + "true_" + f.name]) for f in fields(Truth)

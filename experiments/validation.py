@@ -152,10 +152,20 @@ def engagement_signals(traces: dict[str, np.ndarray], iteration: int, sample_tim
     sample (:func:`ilc.controller.model_data`). None where the traces lack the engagement.
     """
     m = measurement_from_traces(traces, iteration)
-    cmd = traces.get(f"it{iteration:02d}_command")
+    cmd = planned_command(traces, iteration)
     if m is None or cmd is None:
         return None
-    return model_data(condition_measurement(m), np.asarray(cmd, dtype=float), sample_time_s)
+    return model_data(condition_measurement(m), cmd, sample_time_s)
+
+
+def planned_command(traces: dict[str, np.ndarray], iteration: int) -> np.ndarray | None:
+    """The controller's command of an engagement (its command unit, one value per command
+    sample): ``itNN_planned_command``, or in traces written before that key existed
+    ``itNN_command`` (the same there, but in a current-command campaign, whose
+    ``itNN_command`` is the current sent). None where neither is in the traces."""
+    p = f"it{iteration:02d}_"
+    cmd = traces.get(p + "planned_command", traces.get(p + "command"))
+    return None if cmd is None else np.asarray(cmd, dtype=float)
 
 
 def _past(values: Any, n: int) -> float | np.ndarray | None:

@@ -93,6 +93,17 @@ def test_current_command_learns():
     assert compensated(state) and summary(state)["command_sent"] == "current"
     assert command_unit(state.controller.config) == "bar"
     assert "hysteresis compensated open loop" in format_summary(state, Path("out"))
+    # the models are validated on the plan they take (bar), not on the current sent (A):
+    # on the current the fits were -130 to -655 %
+    from experiments.campaign import validation_of
+    from experiments.validation import validation_columns
+    assert state.traces["it05_planned_command"].max() > 5.0      # bar
+    assert state.traces["it05_command"].max() < 1.3              # A
+    v = validation_of(state)
+    for i in (2, 5, 10):
+        cols = validation_columns(v, i)
+        assert cols["pressure_validation_fit_pct"] > 50.0, (i, cols)
+        assert cols["slip_validation_fit_pct"] > 80.0, (i, cols)
 
 
 def test_a_current_command_campaign_resumes_with_the_same_numbers(tmp_path):
