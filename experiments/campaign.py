@@ -95,7 +95,10 @@ def converged_iteration(rows: list[dict], tol: float = CONVERGENCE_TOL) -> int |
 
     The convergence rule: the engagement time within 2 % of the last row's, gamma and p1
     within 2 % of their last values, and the jerk within its limit, in that row and every
-    later one; None where there is none.
+    later one; None where there is none. An optimised engagement that repeated the
+    feed-forward command because the low level never had an answer (``fallback`` and no
+    K1*) has learned nothing and is not converged: a campaign whose every plan fell back
+    repeats one command, and would otherwise count as converged at iteration 1.
     """
     if not rows:
         return None
@@ -105,11 +108,16 @@ def converged_iteration(rows: list[dict], tol: float = CONVERGENCE_TOL) -> int |
         a, b = float(r[key]), float(last[key])
         return math.isfinite(a) and math.isfinite(b) and abs(a - b) <= tol * abs(b)
 
+    def repeated_feedforward(r: dict) -> bool:
+        return (int(r["iteration"]) >= 1 and bool(int(float(r.get("fallback", 0))))
+                and not math.isfinite(float(r.get("k1", math.nan))))
+
     first = None
     for r in reversed(rows):
         ok = (close(r, "engagement_time_s") and close(r, "gamma") and close(r, "p1_bar")
               and math.isfinite(float(r["max_abs_jerk"]))
-              and float(r["max_abs_jerk"]) <= float(r["jerk_limit"]))
+              and float(r["max_abs_jerk"]) <= float(r["jerk_limit"])
+              and not repeated_feedforward(r))
         if not ok:
             break
         first = int(r["iteration"])
@@ -429,7 +437,8 @@ terminal)."""
 
 CONVERGENCE_RULE = ("converged at iteration i when that row and every later one keep the "
                     "engagement time within 2 % of the last row's, gamma and p1 within 2 % "
-                    "of their last values, and the jerk within its limit")
+                    "of their last values, and the jerk within its limit, and none of them "
+                    "repeats the feed-forward command for want of any LP answer")
 """:func:`converged_iteration` in words (summary.json, README)."""
 
 

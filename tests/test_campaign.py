@@ -171,6 +171,13 @@ def test_converged_iteration_follows_design_definition():
     rows[-1]["engagement_time_s"] = math.nan
     assert converged_iteration(rows) is None
     assert converged_iteration([]) is None
+    # the feed-forward repeated because the LP never answered: nothing learned, whatever
+    # the figures (a 1 kg m2 load at 0 C stayed within the limit on it and was "converged
+    # at iteration 1"); a fallback to the last feasible plan (K1* known) still counts
+    ff = [dict(row(i, 0.9), fallback=1, k1=math.nan) for i in range(1, 6)]
+    assert converged_iteration(ff) is None
+    assert converged_iteration([*ff[:2], *(dict(r, fallback=0, k1=40) for r in ff[2:])]) == 3
+    assert converged_iteration([dict(r, fallback=1, k1=40) for r in ff]) == 1
 
 
 @pytest.mark.parametrize(

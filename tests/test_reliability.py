@@ -836,6 +836,7 @@ def test_a_campaign_in_which_every_engagement_fell_back_exits_3(table, tmp_path,
     assert len(err) == 1 and "every optimised engagement (2 of 2) fell back" in err[0], err
     s = json.loads((out / "summary.json").read_text())
     assert s["all_fell_back"] is True and s["fallbacks"] == 2
+    assert s["converged_iteration"] is None  # one command repeated is no convergence
     rows = _table_rows(out / "iterations.csv")
     assert [r["lp_status"] for r in rows] == ["feedforward", "time_limit", "time_limit"]
 
