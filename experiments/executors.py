@@ -297,6 +297,34 @@ class LocalExecutor:
 # --------------------------------------------------------------------------------------
 # Dask
 # --------------------------------------------------------------------------------------
+def _connect(client_type: Any, address: Any, timeout_s: float) -> Any:
+    """``client_type(address, timeout=timeout_s)``, given up ``timeout_s`` + 5 s on.
+
+    Dask's own timeout covers the connection, not the handshake: a port that accepts the
+    connection and answers something else (the dashboard's 8787 for the scheduler's 8786)
+    held it for ever. The client is made in a daemon thread, left behind on a timeout.
+    """
+    import threading
+
+    box: dict[str, Any] = {}
+
+    def make() -> None:
+        try:
+            box["client"] = client_type(address, timeout=timeout_s)
+        except Exception as exc:  # noqa: BLE001 - handed to the caller
+            box["error"] = exc
+
+    thread = threading.Thread(target=make, name="dask-connect", daemon=True)
+    thread.start()
+    thread.join(timeout_s + 5.0)
+    if "error" in box:
+        raise box["error"]
+    if "client" not in box:
+        raise TimeoutError("it accepted the connection but gave no Dask handshake (a "
+                           "dashboard or another service on that port?)")
+    return box["client"]
+
+
 class DaskExecutor:
     """A ``dask.distributed.Client`` on ``address`` (``"local"``: a new LocalCluster of
     ``workers`` processes).
@@ -321,7 +349,7 @@ class DaskExecutor:
                                         processes=True)
             address = self.cluster
         try:
-            self.client = Client(address, timeout=timeout_s)
+            self.client = _connect(Client, address, timeout_s)
         except Exception as exc:
             if self.cluster is not None:
                 self.cluster.close()

@@ -134,6 +134,44 @@ def test_an_unreachable_scheduler_fails_fast_and_writes_nothing(tmp_path, capsys
     assert not (out / "sweep.json").exists() and not out.exists()
 
 
+def test_a_port_that_answers_but_is_no_scheduler_fails_too(tmp_path, capsys):
+    """The dashboard's port given for the scheduler's: the connection is accepted and no
+    Dask handshake comes back. It hung for ever (Dask's timeout covers the connection
+    only); now exit 2 within the timeout and 5 s, nothing written."""
+    import threading
+
+    server = socket.socket()
+    server.bind(("127.0.0.1", 0))
+    server.listen()
+    held: list[socket.socket] = []
+
+    def serve() -> None:
+        while True:
+            try:
+                conn, _ = server.accept()
+            except OSError:
+                return
+            held.append(conn)  # kept open and silent, as a web server waiting for its
+            # request line (Dask's first frame is none) keeps it
+
+    threading.Thread(target=serve, daemon=True).start()
+    address = f"tcp://127.0.0.1:{server.getsockname()[1]}"
+    out = tmp_path / "sw"
+    t0 = time.perf_counter()
+    try:
+        rc = main(["sweep", "--scheduler", address, "--iterations", "1", "--no-baselines",
+                   "--no-plots", "--quiet", "--out", str(out)])
+    finally:
+        server.close()
+        for conn in held:
+            conn.close()
+    assert time.perf_counter() - t0 < 25.0
+    assert rc == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and address in err and "no Dask handshake" in err, err
+    assert not out.exists()
+
+
 def test_scheduler_without_dask_is_a_clear_error(tmp_path, monkeypatch, capsys):
     for name in ("dask.distributed", "distributed"):
         monkeypatch.setitem(sys.modules, name, None)  # import fails as if not installed
