@@ -632,6 +632,13 @@ RESULT_FILES = ("iterations.csv", "summary.json", "traces.npz", "models.json", "
 """The files :func:`write_results` always writes (the figures besides, unless told not)."""
 
 
+def result_files_in(folder: str | Path) -> list[str]:
+    """The names of :data:`RESULT_FILES` that ``folder`` holds (none for a folder that is
+    not one)."""
+    d = Path(folder)
+    return [n for n in RESULT_FILES if (d / n).exists()] if d.is_dir() else []
+
+
 def write_results(state: CampaignState, out: Path, *, plots: bool = True) -> None:
     """The result files of a campaign in ``out``.
 
@@ -743,6 +750,11 @@ def campaign_from_args(args) -> tuple[Bench, CampaignState]:
     if checkpoint.exists(args.out) and not args.force:
         raise ValueError(f"{args.out} already holds a campaign: use --resume {args.out} "
                          "or --force")
+    found = result_files_in(args.out)
+    if found and not args.force:  # results without a checkpoint: sent, or copied
+        raise ValueError(f"{args.out} holds a campaign's result files ({', '.join(found)}) "
+                         "and no checkpoint to resume: use another --out, or --force to "
+                         "overwrite them")
     from experiments.config import apply_campaign_table, bench_from_args, load_config
     from ilc.presets import default
 

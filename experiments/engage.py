@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 
 import numpy as np
 
@@ -45,6 +46,20 @@ def _check_command(command: np.ndarray, ts: float, kind: str, cfg, source: str) 
                             if kind == "current" and float(command.max()) <= 20.0 else ""))
 
 
+def _refuse_a_campaign_folder(out: Path) -> None:
+    """ValueError where ``out`` holds a campaign or a sweep: engage's ``traces.npz`` and
+    ``summary.json`` would replace theirs (an engagement replayed from a campaign's
+    ``traces.npz`` into its own folder overwrote them without a word)."""
+    from experiments import checkpoint
+    from experiments.campaign import result_files_in
+
+    found = result_files_in(out)
+    if checkpoint.exists(out) or (out / "sweep.json").exists() or \
+            any(n in found for n in ("iterations.csv", "models.json", "results.mat")):
+        raise ValueError(f"--out {out} holds a campaign or a sweep: engage would overwrite "
+                         "its traces.npz and summary.json; give another --out")
+
+
 def run_engage(args: argparse.Namespace) -> int:
     """Run one engagement and write ``traces.npz``, ``engagement.png``, ``summary.json``.
 
@@ -56,6 +71,7 @@ def run_engage(args: argparse.Namespace) -> int:
     from experiments.paths import check_input_file, check_output_dir
 
     out = check_output_dir(args.out, "--out")
+    _refuse_a_campaign_folder(out)
     if args.profile != "file":
         for opt, given in (("--file", args.file), ("--key", getattr(args, "key", None)),
                            ("--kind", "pressure" if args.kind == "pressure" else None)):

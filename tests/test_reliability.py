@@ -129,6 +129,9 @@ BAD: list = [
                  id="campaign-out-under-proc"),
     pytest.param(["campaign", "--out", "{done}"], ["already holds a campaign"],
                  id="campaign-out-holds-a-campaign"),
+    pytest.param(["campaign", "--out", "{d}/results_only"],
+                 ["results_only holds a campaign's result files (iterations.csv, models.json)",
+                  "--force"], id="campaign-out-holds-results-without-a-checkpoint"),
     # ---- campaign: configuration files ----
     pytest.param(["campaign", "--config", "{d}/missing.toml", "--out", "{out}"],
                  ["config file not found", "missing.toml"], id="config-missing"),
@@ -255,6 +258,9 @@ BAD: list = [
     pytest.param(["engage", "--out", "/proc/clutch-ilc/x"], ["/proc/clutch-ilc/x",
                                                              "cannot write"],
                  id="engage-out-under-proc"),
+    pytest.param(["engage", "--out", "{done}"], ["holds a campaign or a sweep",
+                                                 "another --out"],
+                 id="engage-out-holds-a-campaign"),
     pytest.param(["engage", "--config", "{d}", "--out", "{out}"], ["is a directory"],
                  id="engage-config-a-folder"),
     pytest.param(["engage", "--config", "{d}/missing.toml", "--out", "{out}"],
@@ -525,6 +531,9 @@ def make_table(d: Path, done: Path) -> Path:
             (d / name / "baselines.csv").write_bytes(base)
     (d / "deep").mkdir()
     (d / "deep" / "checkpoint.json").write_text("[" * 20_000 + "]" * 20_000)
+    (d / "results_only").mkdir()  # results someone sent: no checkpoint
+    for name in ("iterations.csv", "models.json"):
+        shutil.copy(done / name, d / "results_only" / name)
     (d / "pickled").mkdir()
     (d / "pickled" / "checkpoint.pkl").write_bytes(_payload_pickle(d / "PWNED_pickle"))
     for name in ("tampered", "tampered_npz", "no_npz", "schema9", "bad_index", "foreign",
