@@ -159,6 +159,10 @@ class PressurePoleLimit:
         _need(self, "radius", _finite(self.radius) and 0 < self.radius < 1, "in (0, 1)")
 
 
+TAIL_PART_MAX_S = 10.0
+"""Longest dwell, hold, margin and ramp of the lock-up tail, s."""
+
+
 @dataclass(frozen=True)
 class LockupTail:
     """After the predicted synchronisation, dwell, then ramp up to clamp the clutch.
@@ -180,6 +184,9 @@ class LockupTail:
     def __post_init__(self) -> None:
         _positive(self, "rate_per_s", "sync_slip")
         _positive(self, "dwell_s", "hold_s", "margin_s", strict=False)
+        for n in ("dwell_s", "hold_s", "margin_s"):  # a dwell of 1e9 s: 745 GiB of command
+            _need(self, n, getattr(self, n) <= TAIL_PART_MAX_S,
+                  f"at most {TAIL_PART_MAX_S:g} s (an engagement lasts about 1-2 s)")
         _need(self, "level", self.level is None or _finite(self.level), "a number or None")
 
 
@@ -472,6 +479,14 @@ class ControllerConfig:
                 and not self.lp.u_lb < self.tail.level <= self.lp.u_ub:
             raise ValueError(f"LockupTail.level must be in (u_lb, u_ub] = ({self.lp.u_lb}, "
                              f"{self.lp.u_ub}], got {self.tail.level!r}")
+        if self.tail is not None:
+            ramp_s = (self.lp.u_ub - self.lp.u_lb) / self.tail.rate_per_s
+            if not ramp_s <= TAIL_PART_MAX_S:
+                raise ValueError(f"LockupTail.rate_per_s = {self.tail.rate_per_s:g} ramps "
+                                 f"from u_lb to u_ub in {ramp_s:.3g} s; at most "
+                                 f"{TAIL_PART_MAX_S:g} s: a rate of at least "
+                                 f"{(self.lp.u_ub - self.lp.u_lb) / TAIL_PART_MAX_S:.3g} "
+                                 f"command units per s")
         if self.settled is not None and self.model_dead_band is None:
             raise ValueError("SettledBands needs ModelDeadBand (settled means the models "
                              "were kept)")

@@ -74,6 +74,8 @@ TOML = {
     "bench_far": "[bench]\nline_diameter_m = 1e6\n",
     "bench_teeth": '[bench]\nspeed_sensor = "tooth_wheel"\ntooth_wheel_teeth = 7\n',
     "time_limit": "[controller.solver]\ntime_limit_per_lp_s = 1e-6\n",
+    "tail_dwell": "[controller.tail]\ndwell_s = 1e9\n",
+    "tail_rate": "[controller.tail]\nrate_per_s = 1e-7\n",
 }
 """Configuration files of the table, ``{d}/NAME.toml``."""
 
@@ -141,6 +143,11 @@ BAD: list = [
                  id="config-empty"),
     pytest.param(["campaign", "--config", "{d}/binary.toml", "--out", "{out}"],
                  ["binary.toml", "not a TOML text file"], id="config-binary"),
+    pytest.param(["campaign", "--config", "{d}/tail_dwell.toml", "--out", "{out}"],
+                 ["[controller.tail] dwell_s", "at most 10 s"], id="config-tail-dwell-huge"),
+    pytest.param(["campaign", "--config", "{d}/tail_rate.toml", "--out", "{out}"],
+                 ["[controller.tail]", "rate_per_s = 1e-07", "at most 10 s"],
+                 id="config-tail-rate-tiny"),
     *[pytest.param(["campaign", "--config", f"{{d}}/{name}.toml", "--out", "{out}"], needles,
                    id=f"config-{name}")
       for name, needles in (
