@@ -97,6 +97,8 @@ def load_entry(kind: str, spec: Any, folder: Path | None = None) -> Any | None:
     if not path.exists():
         return None
     try:
+        if not path.is_file():  # a folder or a pipe named like an entry: open() would wait
+            raise ValueError("it is not a regular file")
         doc = json.loads(path.read_text())
         if not isinstance(doc, dict) or doc.get("key") != key or doc.get("kind") != kind \
                 or "value" not in doc:

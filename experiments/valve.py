@@ -149,6 +149,8 @@ def load_cached(folder: Path, key: str) -> ValveCharacterisation | None:
     if not path.exists():
         return None
     try:
+        if not path.is_file():  # a folder or a pipe named like the file: open() would wait
+            raise ValueError("it is not a regular file")
         data = load_arrays(path, kinds=ARRAY_KINDS + "U")  # headers checked first
         if str(data.get("key")) != key:
             raise ValueError("the file is for another key")

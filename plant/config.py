@@ -47,6 +47,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import stat
 import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -72,6 +73,11 @@ def read_toml(path: str | Path) -> dict[str, Any]:
     """
     path = Path(path)
     try:
+        if stat.S_ISFIFO(path.stat().st_mode) or stat.S_ISSOCK(path.stat().st_mode):
+            # a pipe (a shell's <(...)) is read once, and a command reads its tables in
+            # turn: the later ones came back empty, without a word
+            raise ValueError(f"config file {path} is a pipe, not a file: write the "
+                             "configuration to a file")
         text = path.read_text(encoding="utf-8")
     except FileNotFoundError:
         raise ValueError(f"config file not found: {path}") from None

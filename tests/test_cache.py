@@ -43,7 +43,10 @@ def test_foreign_or_damaged_files_are_ignored(tmp_path, caplog):
     assert cache.load_entry("x", spec, tmp_path) is None
     path.write_text("[" * 100_000 + "]" * 100_000)  # nested deeper than the parser goes
     assert cache.load_entry("x", spec, tmp_path) is None
-    assert "ignoring the cache file" in caplog.text
+    path.unlink()
+    os.mkfifo(path)  # a pipe named like the entry: reading it waited for a writer for ever
+    assert cache.load_entry("x", spec, tmp_path) is None
+    assert "ignoring the cache file" in caplog.text and "not a regular file" in caplog.text
 
 
 def test_folder_from_the_environment(tmp_path, monkeypatch):

@@ -150,6 +150,10 @@ def test_cache_files_are_never_unpickled_and_bad_ones_are_replaced(tmp_path, mon
     valve.save_cached(tmp_path, "0" * 64, nominal)
     os.replace(valve._cache_path(tmp_path, "0" * 64), path)
     assert valve.load_cached(tmp_path, key) is None
+    path.unlink()
+    os.mkfifo(path)  # a pipe named like the file: reading it waited for a writer for ever
+    assert valve.load_cached(tmp_path, key) is None
+    path.unlink()
     # the characterisation then recomputes and rewrites a good file
     char = valve._characterisation.__wrapped__(cfg, 0, "quick")
     _same_tables(char, nominal)

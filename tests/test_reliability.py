@@ -143,6 +143,8 @@ BAD: list = [
                  id="config-empty"),
     pytest.param(["campaign", "--config", "{d}/binary.toml", "--out", "{out}"],
                  ["binary.toml", "not a TOML text file"], id="config-binary"),
+    pytest.param(["campaign", "--config", "{d}/pipe.toml", "--out", "{out}"],
+                 ["pipe.toml is a pipe, not a file"], id="config-a-pipe"),
     pytest.param(["campaign", "--config", "{d}/tail_dwell.toml", "--out", "{out}"],
                  ["[controller.tail] dwell_s", "at most 10 s"], id="config-tail-dwell-huge"),
     pytest.param(["campaign", "--config", "{d}/tail_rate.toml", "--out", "{out}"],
@@ -308,6 +310,8 @@ BAD: list = [
                  ["--kind pressure", "--profile file"], id="engage-kind-without-file"),
     pytest.param(["engage", "--profile", "file", "--file", "{d}/missing.csv", "--out", "{out}"],
                  ["missing.csv", "no such file"], id="engage-file-missing"),
+    pytest.param(["engage", "--profile", "file", "--file", "{d}/pipe.npy", "--out", "{out}"],
+                 ["pipe.npy is a pipe, not a file"], id="engage-file-a-pipe"),
     pytest.param(["engage", "--profile", "file", "--file", "{d}", "--out", "{out}"],
                  ["is a folder"], id="engage-file-a-folder"),
     pytest.param(["engage", "--profile", "file", "--file", "", "--out", "{out}"],
@@ -538,6 +542,8 @@ def make_table(d: Path, done: Path) -> Path:
             (d / name / "baselines.csv").write_bytes(base)
     (d / "deep").mkdir()
     (d / "deep" / "checkpoint.json").write_text("[" * 20_000 + "]" * 20_000)
+    for name in ("pipe.toml", "pipe.npy"):  # open() of a pipe without a writer waits
+        os.mkfifo(d / name)
     (d / "results_only").mkdir()  # results someone sent: no checkpoint
     for name in ("iterations.csv", "models.json"):
         shutil.copy(done / name, d / "results_only" / name)
