@@ -15,6 +15,7 @@ private learned state (``_model``, ``_info``, ``_info0``, ``_noise_var``, ``_u0`
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from dataclasses import dataclass, fields
 from numbers import Integral, Real
@@ -301,6 +302,14 @@ def _state_bool(d: Mapping[str, Any], key: str) -> bool:
     return bool(val)
 
 
+def _float_or_nan(val: Real) -> float:
+    """``float(val)``; NaN where it does not fit a float (a 400-digit integer)."""
+    try:
+        return float(val)
+    except OverflowError:
+        return math.nan
+
+
 def _state_matrix(d: Mapping[str, Any], key: str, n: int) -> np.ndarray:
     """``d[key]`` (nested lists) as a finite ``(n, n)`` float array."""
     val = d[key]
@@ -309,7 +318,7 @@ def _state_matrix(d: Mapping[str, Any], key: str, n: int) -> np.ndarray:
                          f"{type(val).__name__}")
     try:
         arr = np.array(val, dtype=float)
-    except (TypeError, ValueError) as exc:
+    except (TypeError, ValueError, OverflowError) as exc:
         raise ValueError(f"key {key!r}: expected a {n}x{n} nested list of numbers") from exc
     if arr.shape != (n, n):
         raise ValueError(f"key {key!r}: expected shape ({n}, {n}), got {arr.shape}")
@@ -375,7 +384,8 @@ def _report_from_dict(d: Any) -> UpdateReport:
             kw[key] = float("nan")
         elif isinstance(val, str) and val in ("inf", "-inf"):
             kw[key] = float(val)
-        elif isinstance(val, Real) and not isinstance(val, bool) and not np.isnan(val):
+        elif isinstance(val, Real) and not isinstance(val, bool) and _float_or_nan(val) == \
+                _float_or_nan(val):
             kw[key] = float(val)
         else:
             raise ValueError(f"key 'last_report.{key}': expected a number, None (NaN), "

@@ -16,6 +16,7 @@ functions.
 from __future__ import annotations
 
 import logging
+import math
 from collections.abc import Mapping
 from numbers import Integral, Real
 from typing import Any
@@ -109,9 +110,9 @@ def model_from_dict(
                              f"{MAX_ORDER} a model read from a file may have")
     nk = d["nk"]
     if not isinstance(nk, Integral) or isinstance(nk, bool) or nk < 0:
-        raise ValueError(f"key 'nk': expected a non-negative integer, got {nk!r}")
+        raise ValueError(f"key 'nk': expected a non-negative integer, got {_short(nk)}")
     if nk > MAX_DELAY:
-        raise ValueError(f"key 'nk': {nk} samples of delay, more than the {MAX_DELAY} a "
+        raise ValueError(f"key 'nk': {_short(nk)} samples of delay, more than the {MAX_DELAY} a "
                          "model read from a file may have")
     ts = _finite_number(d["sample_time_s"], "sample_time_s")
     if ts <= 0:
@@ -228,10 +229,19 @@ def _finite_number(value: Any, key: str) -> float:
     if isinstance(value, bool) or not isinstance(value, Real):
         raise ValueError(f"key {key!r}: expected a number, got {type(value).__name__} "
                          f"{value!r}")
-    out = float(value)
+    try:
+        out = float(value)
+    except OverflowError:  # a JSON integer of 400 digits
+        out = math.inf
     if not np.isfinite(out):
-        raise ValueError(f"key {key!r}: must be finite, got {value!r}")
+        raise ValueError(f"key {key!r}: must be finite, got {_short(value)}")
     return out
+
+
+def _short(value: Any) -> str:
+    """``repr(value)``, cut to 60 characters (a crafted file's 400-digit number)."""
+    r = repr(value)
+    return r if len(r) <= 60 else f"{r[:30]}...{r[-10:]} ({len(r)} characters)"
 
 
 def _number_list(value: Any, key: str, *, allow_empty: bool) -> list[float]:

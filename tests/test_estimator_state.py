@@ -216,6 +216,12 @@ def _set(path: str, value):
     (_set("last_report.reason", 3), "'last_report.reason'"),
     (lambda d: d["last_report"].pop("cost_after"), "'last_report'.*'cost_after'"),
     (_set("last_report", [1, 2]), "'last_report'"),
+    # JSON integers beyond a float (400 digits): OverflowError and TypeError before
+    (_set("noise_variance", 10**400), "'noise_variance'"),
+    (_set("information", [[10**400] * 7] * 7), "'information'"),
+    (_set("model.b", [10**400]), "'model'.*'b'.*401 characters"),
+    (_set("model.nk", 10**400), "'model'.*'nk'.*401 characters"),
+    (_set("last_report.fit_after_pct", 10**400), "'last_report.fit_after_pct'"),
 ])
 def test_from_state_dict_validates(mutate, match):
     d = _valid_state()
