@@ -391,18 +391,20 @@ def load_checkpoint(out: Path) -> CampaignState:
 
     Beyond the checkpoint's own checks (:func:`experiments.checkpoint.load`: checksums,
     schema, types of the top level), the state is read once by what the result files are
-    made of (the validation, the summary, the models document, the printed summary), so
+    made of (the validation, the summary, the models document, results.mat's content, the
+    printed summary), so
     that a crafted
     checkpoint is refused here, with its folder named, and not half-way through a resumed
     campaign."""
     from experiments import checkpoint
-    from experiments.export import models_document
+    from experiments.export import models_document, results_mat_content
 
     state = checkpoint.load(out)
     try:
         v = validation_of(state)
         summary(state, v)
         models_document(state, v)
+        results_mat_content(state, v)
         format_summary(state, out)
     except _CRAFTED as exc:
         raise ValueError(f"{out}: unusable checkpoint ({type(exc).__name__}: {exc})") from None

@@ -244,6 +244,9 @@ BAD: list = [
     pytest.param(["campaign", "--resume", "{d}/row_text"], ["unusable checkpoint",
                                                             "TypeError"],
                  id="resume-crafted-row-value"),
+    pytest.param(["campaign", "--resume", "{d}/model_text"], ["model_text: unusable checkpoint",
+                                                              "expected a dict, got str"],
+                 id="resume-crafted-model-record"),
     pytest.param(["campaign", "--resume", "{d}/npz_crafted"], ["unusable checkpoint",
                                                                "BadZipFile"],
                  id="resume-crafted-npz"),
@@ -551,6 +554,7 @@ def make_table(d: Path, done: Path) -> Path:
     (d / "pickled" / "checkpoint.pkl").write_bytes(_payload_pickle(d / "PWNED_pickle"))
     for name in ("tampered", "tampered_npz", "no_npz", "schema9", "bad_index", "foreign",
                  "not_json", "os_system", "done_negative", "done_beyond", "row_text",
+                 "model_text",
                  "npz_crafted"):
         shutil.copytree(done, d / name)
     text = (d / "tampered" / "checkpoint.json").read_text()
@@ -566,6 +570,7 @@ def make_table(d: Path, done: Path) -> Path:
     _rewrite(d / "done_negative", lambda b: b.update(done=-1))
     _rewrite(d / "done_beyond", lambda b: b.update(done=7))
     _rewrite(d / "row_text", lambda b: b["rows"][0].update(gamma="abc"))
+    _rewrite(d / "model_text", lambda b: b["models"][1].update(slip_rate_model="x"))
     first = sorted((d / "npz_crafted" / "checkpoint.traces").glob("it00.*.npz"))[0]
     cut = first.read_bytes()[:100]  # truncated, with its checksum in the JSON recomputed
     first.write_bytes(cut)
