@@ -24,6 +24,11 @@ repeated here so that parsing imports no plant: a test checks that they agree)."
 INERTIA_RANGE_KGM2 = (1.0, 1000.0)
 """Load inertias of the simulated bench, kg m2 (``plant.config.INERTIA_RANGE_KGM2``)."""
 _BENCH_RANGE = "the simulated bench's range"
+MAX_ITERATIONS = 1000
+"""Most optimised engagements of one campaign (a 1000-engagement campaign runs about 10
+minutes; 10**12 was accepted and started). ``experiments.config.campaign_table`` bounds the
+file's ``[campaign] iterations`` by the same number."""
+_ITERATIONS_WHY = "engagements of one campaign"
 
 
 def _finite(name: str, lo: float | None = None, hi: float | None = None, strict=False,
@@ -210,7 +215,8 @@ def build_parser() -> argparse.ArgumentParser:
                    metavar="KEY=VALUE",
                    help="keyword argument of the --bench factory (repeatable); VALUE as a "
                         "literal: true/false, null, 3, 1.5, \"text\", else plain text")
-    p.add_argument("--iterations", type=_int("--iterations", 1), default=None, metavar="N",
+    p.add_argument("--iterations", type=_int("--iterations", 1, MAX_ITERATIONS, _ITERATIONS_WHY),
+                   default=None, metavar="N",
                    help="optimised engagements after the feed-forward one (iteration 0): "
                         "N + 1 engagements in all (default: the --config file's [campaign], "
                         "else 12)")
@@ -252,7 +258,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--inertias", type=_float_list("--inertias", *INERTIA_RANGE_KGM2,
                                                   why=_BENCH_RANGE),
                    default=[8.4], help="load inertias, kg m2, comma-separated (default 8.4)")
-    p.add_argument("--iterations", type=_int("--iterations", 1), default=12,
+    p.add_argument("--iterations", type=_int("--iterations", 1, MAX_ITERATIONS, _ITERATIONS_WHY),
+                   default=12,
                    help="optimized engagements per campaign (default 12)")
     p.add_argument("--out", type=_path("--out"), required=True, help="sweep folder")
     p.add_argument("--workers", type=_int("--workers", 0, 1024, "processes on this machine"),

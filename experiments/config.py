@@ -291,11 +291,15 @@ def campaign_table(path: str | Path) -> dict[str, Any]:
     if unknown:
         raise ValueError(f"unknown key(s) in [campaign] of {path}: {', '.join(unknown)} "
                          f"(expected {', '.join(CAMPAIGN_KEYS)})")
-    for key, low in (("iterations", 1), ("seed", 0)):
+    from experiments.cli import MAX_ITERATIONS
+
+    for key, low, high in (("iterations", 1, MAX_ITERATIONS), ("seed", 0, None)):
         v = table.get(key)
         if v is not None and (isinstance(v, bool) or not isinstance(v, int) or v < low):
             raise ValueError(f"[campaign] {key} in {path} must be an integer >= {low}, "
                              f"got {v!r}")
+        if v is not None and high is not None and v > high:
+            raise ValueError(f"[campaign] {key} in {path} must be at most {high}, got {v!r}")
     loop = table.get("inner_loop")
     if loop is not None and loop not in INNER_LOOPS:
         raise ValueError(f"[campaign] inner_loop in {path} must be one of "
