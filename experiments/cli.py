@@ -25,9 +25,8 @@ INERTIA_RANGE_KGM2 = (1.0, 1000.0)
 """Load inertias of the simulated bench, kg m2 (``plant.config.INERTIA_RANGE_KGM2``)."""
 _BENCH_RANGE = "the simulated bench's range"
 MAX_ITERATIONS = 1000
-"""Most optimised engagements of one campaign (a 1000-engagement campaign runs about 10
-minutes; 10**12 was accepted and started). ``experiments.config.campaign_table`` bounds the
-file's ``[campaign] iterations`` by the same number."""
+"""Most optimised engagements of one campaign (``experiments.config.MAX_ITERATIONS``,
+repeated so that parsing imports no plant: a test checks that they agree)."""
 _ITERATIONS_WHY = "engagements of one campaign"
 
 

@@ -269,6 +269,9 @@ def load_config(path: str | Path, command_kind: str | None = None
     return dict(data.get("bench", {})), ctl
 
 
+MAX_ITERATIONS = 1000
+"""Most optimised engagements of one campaign (``[campaign] iterations``, ``--iterations``:
+a 1000-engagement campaign runs about 10 minutes; 10**12 was accepted and started)."""
 CAMPAIGN_KEYS = ("iterations", "seed", "inner_loop")
 """Keys of the ``[campaign]`` table: the campaign options a file may set (``config.toml`` of
 a result folder sets them; explicit ``--iterations``, ``--seed``, ``--inner-loop`` win)."""
@@ -291,8 +294,6 @@ def campaign_table(path: str | Path) -> dict[str, Any]:
     if unknown:
         raise ValueError(f"unknown key(s) in [campaign] of {path}: {', '.join(unknown)} "
                          f"(expected {', '.join(CAMPAIGN_KEYS)})")
-    from experiments.cli import MAX_ITERATIONS
-
     for key, low, high in (("iterations", 1, MAX_ITERATIONS), ("seed", 0, None)):
         v = table.get(key)
         if v is not None and (isinstance(v, bool) or not isinstance(v, int) or v < low):

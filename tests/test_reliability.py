@@ -75,6 +75,7 @@ TOML = {
     "bench_teeth": '[bench]\nspeed_sensor = "tooth_wheel"\ntooth_wheel_teeth = 7\n',
     "time_limit": "[controller.solver]\ntime_limit_per_lp_s = 1e-6\n",
     "iterations_huge": "[campaign]\niterations = 5000\n",
+    "bench_narrow_valve": "[bench]\nvalve_current_max_a = 0.5\n",
     "tail_dwell": "[controller.tail]\ndwell_s = 1e9\n",
     "tail_rate": "[controller.tail]\nrate_per_s = 1e-7\n",
 }
@@ -98,6 +99,9 @@ BAD: list = [
     pytest.param(["campaign", "--config", "{d}/iterations_huge.toml", "--out", "{out}"],
                  ["[campaign] iterations", "iterations_huge.toml", "at most 1000"],
                  id="config-campaign-iterations-huge"),
+    pytest.param(["campaign", "--config", "{d}/bench_narrow_valve.toml", "--out", "{out}"],
+                 ["valve_current_max_a = 0.5 A", "below the valve test's 1.2 A"],
+                 id="config-bench-valve-range-below-the-test"),
     pytest.param(["campaign", "--temperature", "x", "--out", "{out}"],
                  ["--temperature", "'x'"], id="campaign-temperature-text"),
     pytest.param(["campaign", "--temperature", "nan", "--out", "{out}"],
@@ -628,10 +632,12 @@ def test_the_table_is_documented():
 def test_parser_ranges_are_the_benchs():
     """The CLI repeats the bench's ranges (so that parsing imports no plant): they agree."""
     from experiments import cli
+    from experiments.config import MAX_ITERATIONS
     from plant.config import INERTIA_RANGE_KGM2, TEMPERATURE_RANGE_C
 
     assert cli.TEMPERATURE_RANGE_C == TEMPERATURE_RANGE_C
     assert cli.INERTIA_RANGE_KGM2 == INERTIA_RANGE_KGM2
+    assert cli.MAX_ITERATIONS == MAX_ITERATIONS
 
 
 # ---- crafted checkpoints ----------------------------------------------------------------------
