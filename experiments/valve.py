@@ -43,6 +43,7 @@ from experiments import cache as _cache
 from experiments.config import bench_from_args
 from experiments.results import ARRAY_KINDS, _atomic_write, load_arrays
 from identification.hysteresis import (
+    EXPERIMENT_1_PEAKS_A,
     TABLES_SCHEMA,
     ValveCharacterisation,
     characterisation_from_arrays,
@@ -180,6 +181,12 @@ def _cache_folder() -> Path | None:
 
 @lru_cache(maxsize=16)
 def _characterisation(config: BenchConfig, seed: int, method: str) -> ValveCharacterisation:
+    top = max(EXPERIMENT_1_PEAKS_A)
+    if config.valve_current_max_a < top:  # the test's currents would leave the range
+        raise ValueError(f"[bench] valve_current_max_a = {config.valve_current_max_a:g} A is "
+                         f"below the valve test's {top:g} A: the hysteresis-compensating "
+                         "inner loops and the compensated current command are built from "
+                         f"that test: give the valve a range of at least {top:g} A")
     folder = _cache_folder()
     key = cache_key(config, seed, method) if folder is not None else ""
     if folder is not None:
