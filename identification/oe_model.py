@@ -394,10 +394,9 @@ class OutputErrorModel:
     ) -> None:
         arrays = []
         for name, v in (("b", b), ("f", f)):
-            try:
-                arr = np.array(v, dtype=float)  # a copy: the caller's array may change
-            except (TypeError, ValueError):
-                raise ValueError(f"{name} must be numbers, got {v!r}") from None
+            # real numbers (text was parsed: '0.5' and b'1' made models), and a copy: the
+            # caller's array may change
+            arr = np.array(_real(v, name), dtype=float)
             if arr.ndim > 1:
                 raise ValueError(f"{name} must be 1-D, got shape {arr.shape}")
             arrays.append(arr.reshape(-1))

@@ -158,7 +158,10 @@ def test_learn_takes_each_plan_once_and_only_its_own():
 
 @pytest.mark.parametrize(("kwargs", "match"), [
     (dict(b=[[0.1, 0.2], [0.3, 0.4]], f=[-0.5]), "b must be 1-D"),
-    (dict(b=["x"], f=[-0.5]), "b must be numbers"),
+    (dict(b=["x"], f=[-0.5]), "b must be real numbers"),
+    (dict(b=["0.5"], f=[-0.5]), "b must be real numbers"),  # text was parsed
+    (dict(b=b"1", f=[-0.5]), "b must be real numbers"),
+    (dict(b=[0.5], f="-0.5"), "f must be real numbers"),
     (dict(b=[0.1], f=[-0.5], nk=10**9), "nk must be an integer in \\[0, 10000\\]"),
     (dict(b=[0.1], f=[-0.5], nk="x"), "nk must be an integer"),
     (dict(b=[0.1], f=[-0.5], nk=None), "nk must be an integer"),

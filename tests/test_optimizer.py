@@ -522,6 +522,12 @@ def test_nan_and_unstable_models_refused_before_solving(ref_models):
     no_delay = RawModel(b=np.asarray(slip.b), f=np.asarray(slip.f), nk=-1)
     assert opt.solve(ModelSet(fill, slip_p, no_delay), 3.0, 5.0).status == "model_invalid"
     assert opt.solve((fill, slip_p), 3.0, 5.0).status == "model_invalid"
+    # text was parsed into numbers, and a 2-D b flattened into other coefficients
+    text = RawModel(b=np.asarray([str(v) for v in fill.b]), f=np.asarray(fill.f), u_offset=0.13)
+    res = opt.solve(ModelSet(text, slip_p, slip), 3.0, 5.0)
+    assert res.status == "model_invalid" and "b must be a 1-D array of real numbers" in res.message
+    two = RawModel(b=np.vstack([fill.b, fill.b]), f=np.asarray(fill.f), u_offset=0.13)
+    assert opt.solve(ModelSet(two, slip_p, slip), 3.0, 5.0).status == "model_invalid"
     with pytest.raises(Refused, match="unstable") as err:
         make_lp_data(opt.spec, ModelSet(fill, slip_p, unstable), 3.0, 5.0)
     assert err.value.status == "model_unstable" and isinstance(err.value, ValueError)

@@ -97,6 +97,16 @@ class LPData:
         return np.concatenate(parts)
 
 
+def _coefficients(v: object, name: str, which: str) -> np.ndarray:
+    """A model's ``b`` or ``f`` as a 1-D float array; ``Refused`` for text or more than
+    one dimension (text was parsed and a 2-D array flattened into other coefficients)."""
+    arr = np.atleast_1d(np.asarray(v))
+    if arr.dtype.kind not in "iuf" or arr.ndim != 1:
+        raise Refused(MODEL_INVALID, f"{name}: {which} must be a 1-D array of real numbers, "
+                      f"got {arr.ndim}-D {arr.dtype}")
+    return arr.astype(float)
+
+
 def validated_model(model: IOModel, name: str = "model") -> OutputErrorModel:
     """An :class:`IOModel` as a validated, strictly stable :class:`OutputErrorModel`.
 
@@ -107,8 +117,8 @@ def validated_model(model: IOModel, name: str = "model") -> OutputErrorModel:
         (a root of ``z^nf + f[0] z^(nf-1) + ... + f[nf-1]`` with modulus >= 1).
     """
     try:
-        b = np.atleast_1d(np.asarray(model.b, dtype=float)).ravel()
-        f = np.atleast_1d(np.asarray(model.f, dtype=float)).ravel()
+        b = _coefficients(model.b, name, "b")
+        f = _coefficients(model.f, name, "f")
         nk = model.nk
         u_off = float(getattr(model, "u_offset", 0.0))
         y_off = float(getattr(model, "y_offset", 0.0))
