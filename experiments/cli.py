@@ -320,11 +320,13 @@ def _one_line(exc: BaseException) -> str:
 
 
 def _resume_hint(args: argparse.Namespace) -> str:
-    """`` (continue with --resume DIR)`` where a campaign's folder holds a checkpoint, else
-    ``""``."""
+    """`` (continue with --resume DIR)`` where a campaign's folder holds a checkpoint, how to
+    continue a sweep whose folder holds one, else ``""``."""
     from experiments.checkpoint import JSON_NAME
 
     folder = getattr(args, "resume", None) or getattr(args, "out", None)
+    if args.command == "sweep" and folder is not None and (Path(folder) / "sweep.json").exists():
+        return " (run the same command again to continue the sweep)"
     if args.command != "campaign" or folder is None or not (Path(folder) / JSON_NAME).exists():
         return ""
     bench = f" --bench {args.bench}" if getattr(args, "bench", None) else ""

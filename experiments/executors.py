@@ -123,6 +123,16 @@ def _death(exitcode: int | None) -> str:
     return f"exit code {exitcode}"
 
 
+def _ignore_sigint() -> None:
+    """A pool worker's start: Ctrl-C is the sweep's to handle. The terminal sends SIGINT to
+    the whole process group; each worker printed a KeyboardInterrupt traceback and dropped
+    its campaign mid-engagement. The main process stops the sweep (a campaign's checkpoint
+    lets it continue when the sweep is run again); a worker finishes its task."""
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
 class LocalExecutor:
     """A ``ProcessPoolExecutor`` of ``workers`` processes (spawn: fresh interpreters, as on
     a cluster) that survives the death of a worker.
@@ -155,7 +165,8 @@ class LocalExecutor:
         self.pool = self._new_pool(workers)
 
     def _new_pool(self, n: int) -> cf.ProcessPoolExecutor:
-        return cf.ProcessPoolExecutor(max_workers=n, mp_context=self._ctx)
+        return cf.ProcessPoolExecutor(max_workers=n, mp_context=self._ctx,
+                                      initializer=_ignore_sigint)
 
     def _marker(self, task: _Task) -> str:
         return os.path.join(self._dir, f"{task.seq}.running")

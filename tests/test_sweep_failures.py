@@ -114,6 +114,35 @@ def test_keyboard_interrupt_stops_the_sweep(tmp_path):
                   runner=interrupted_runner, **FAKE)
 
 
+def test_ctrl_c_on_a_sweep_is_one_line_and_the_workers_finish_their_campaigns(tmp_path):
+    """Ctrl-C in a terminal signals the whole process group: each pool worker printed a
+    KeyboardInterrupt traceback and dropped its campaign. Now the workers ignore it, the
+    sweep stops with exit 130 and one line saying how to continue, and the campaigns that
+    were running end with their result files."""
+    import signal
+    import subprocess
+
+    out = tmp_path / "sw"
+    p = subprocess.Popen([sys.executable, "-m", "experiments.cli", "sweep", "--temperatures",
+                          "40", "--inertias", "8.4", "--variations", "3", "--iterations", "12",
+                          "--workers", "2", "--no-baselines", "--no-plots", "--quiet",
+                          "--out", str(out)], cwd=Path(__file__).resolve().parents[1],
+                         stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                         start_new_session=True)
+    deadline = time.monotonic() + 240
+    while not any(out.glob("*/checkpoint.json")) and time.monotonic() < deadline:
+        time.sleep(0.02)
+    os.killpg(p.pid, signal.SIGINT)  # as a terminal's Ctrl-C does
+    rc = p.wait(timeout=240)
+    err = p.stderr.read().decode()
+    assert rc == 130, err
+    assert "Traceback" not in err and "KeyboardInterrupt" not in err, err
+    assert err.strip().splitlines()[-1] == \
+        "clutch-ilc: interrupted (run the same command again to continue the sweep)"
+    started = [d for d in out.iterdir() if (d / "checkpoint.json").exists()]
+    assert started and all((d / "summary.json").exists() for d in started)
+
+
 # ---- schedulers -----------------------------------------------------------------------
 def _closed_port() -> int:
     with socket.socket() as s:
