@@ -416,8 +416,9 @@ def config_toml(state: Any) -> str:
     """The resolved configuration of a campaign as a campaign TOML file.
 
     ``[campaign]`` (``iterations``, and on the simulated bench ``seed`` and ``inner_loop``),
-    ``[bench]`` (every :class:`plant.BenchConfig` field, temperature and inertia included;
-    simulated bench only) and ``[controller]`` (every field, :func:`experiments.config.to_toml`).
+    ``[bench]`` (simulated bench only: its nearest ``preset``, the temperature, the inertia
+    and every :class:`plant.BenchConfig` field that differs from the preset) and
+    ``[controller]`` (every field, :func:`experiments.config.to_toml`).
     ``clutch-ilc campaign --config FILE --out DIR`` runs the same campaign again; explicit
     options override the file. A campaign on your own bench (``--bench``) keeps its bench on
     the command line: the file names it in a comment.
@@ -443,9 +444,31 @@ def config_toml(state: Any) -> str:
                      f"inner_loop = \"{m.get('inner_loop') or 'compound'}\""]
         cfg = m.get("bench_config")
         if isinstance(cfg, BenchConfig):
-            bench = cfg.to_dict()
+            bench = _bench_table(cfg)
     body = to_toml(state.controller.config, bench)
     return "\n".join([*head, "", "[campaign]", *campaign, "", body])
+
+
+def _bench_table(cfg: Any) -> dict[str, Any]:
+    """``cfg`` as a ``[bench]`` table: the nearest preset (fewest fields apart), then the
+    temperature, the inertia and every field that differs from that preset. Read back it is
+    ``cfg`` to the bit; with ``--bench-preset NAME`` on the command line it is that preset
+    with the file's differences (all fields written out overrode every field the option's
+    preset set: the option did nothing, without a word)."""
+    from plant import bench_preset
+    from plant.config import BENCH_PRESETS
+
+    mine = cfg.to_dict()
+
+    def differences(name: str) -> dict[str, Any]:
+        base = bench_preset(name).to_dict()
+        return {k: v for k, v in mine.items() if base[k] != v or (isinstance(v, float)
+                                                                  and math.isnan(v))}
+
+    name = min(BENCH_PRESETS, key=lambda n: len(differences(n)))
+    keep = ("temperature_c", "inertia_kgm2")
+    return {"preset": name, **{k: mine[k] for k in keep},
+            **{k: v for k, v in differences(name).items() if k not in keep}}
 
 
 def _arg(v: Any) -> str:

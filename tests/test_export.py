@@ -225,6 +225,39 @@ def test_config_toml_reruns_to_the_same_iterations_csv(campaign, tmp_path):
             assert a[1][key] == _rows(fewer)[1][key], key
 
 
+def test_the_bench_table_names_its_preset_and_reads_back_to_the_bit():
+    """config.toml's [bench]: the nearest preset and the fields that differ from it. Read
+    back it is the campaign's bench exactly (random plants of both kinds), and
+    --bench-preset on the command line then applies over the file's preset with the file's
+    differences (every field written out overrode the option's preset: it did nothing)."""
+    import argparse
+    import tomllib
+
+    from experiments.campaign import CampaignState
+    from experiments.config import bench_from_args
+    from experiments.export import config_toml
+    from plant import BenchConfig, bench_preset, random_config
+
+    def table(cfg):
+        state = CampaignState(controller=LearningController(presets.default()), iterations=1,
+                              meta={"bench_config": cfg, "seed": 0, "inner_loop": "compound"})
+        return tomllib.loads(config_toml(state))["bench"]
+
+    def read(values, preset=None):
+        args = argparse.Namespace(config=None, bench_preset=preset, temperature=None,
+                                  inertia=None)
+        return bench_from_args(args, values)
+
+    for cfg in (BenchConfig(), bench_preset("transmission", inertia_kgm2=28.6),
+                *(random_config(seed) for seed in range(6))):
+        t = table(cfg)
+        assert read(t) == cfg, t
+    default = table(BenchConfig(temperature_c=70.0))
+    assert default == {"preset": "default", "temperature_c": 70.0, "inertia_kgm2": 8.4}
+    assert table(bench_preset("transmission"))["preset"] == "transmission"
+    assert read(default, "transmission") == bench_preset("transmission", temperature_c=70.0)
+
+
 def test_a_bad_campaign_table_is_refused_in_one_line(tmp_path, capsys):
     cfg = tmp_path / "c.toml"
     cfg.write_text("[campaign]\niterations = 0\n")
