@@ -11,6 +11,7 @@ current command and bar for a pressure command; pressures in bar, times in s.
 from __future__ import annotations
 
 import dataclasses
+import logging
 import math
 import types
 import typing
@@ -24,6 +25,8 @@ from ilc.lowlevel.spec import LPSpec, SolverOptions
 from ilc.lowlevel.spec import _check as _need
 from ilc.lowlevel.spec import _number as _finite
 from plant.interface import COMMAND_KINDS
+
+log = logging.getLogger("ilc")
 
 
 def _positive(obj: object, *names: str, strict: bool = True) -> None:
@@ -487,6 +490,11 @@ class ControllerConfig:
                                  f"{TAIL_PART_MAX_S:g} s: a rate of at least "
                                  f"{(self.lp.u_ub - self.lp.u_lb) / TAIL_PART_MAX_S:.3g} "
                                  f"command units per s")
+        if self.lp.sddot_max_per_s2 > self.comfort_sddot_max_per_s2:
+            log.warning("the LP's slip-acceleration bound lp.sddot_max_per_s2 = %g /s^2 lies "
+                        "above the comfort limit comfort_sddot_max_per_s2 = %g /s^2: the LP "
+                        "may plan engagements over the jerk limit the campaign judges by",
+                        self.lp.sddot_max_per_s2, self.comfort_sddot_max_per_s2)
         if self.settled is not None and self.model_dead_band is None:
             raise ValueError("SettledBands needs ModelDeadBand (settled means the models "
                              "were kept)")

@@ -292,3 +292,19 @@ def test_a_configuration_that_contradicts_itself_is_refused():
     with pytest.raises(ValueError, match="inverse_gamma_bounds"):
         cfg.replace(gamma0=1e6)
     assert cfg.replace(gamma0=1.0 / 4.0).gamma0 == 0.25
+
+
+def test_an_lp_bound_above_the_comfort_limit_is_warned_about(caplog):
+    """The LP planning beyond the limit the campaign judges by is a mistake a file makes
+    easily (sddot_max_per_s2 = 30 against a comfort limit of 12): said once, not refused."""
+    import logging
+
+    from ilc import presets
+
+    cfg = presets.default("pressure")
+    with caplog.at_level(logging.WARNING, logger="ilc"):
+        for kind in ("pressure", "current"):
+            presets.default(kind), presets.paper(kind)  # at or below the limit: silent
+        assert "comfort limit" not in caplog.text
+        cfg.replace(lp=cfg.lp.replace(sddot_max_per_s2=30.0))
+    assert caplog.text.count("above the comfort limit") == 1
