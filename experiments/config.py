@@ -243,6 +243,21 @@ def bench_from_args(args: Any, values: dict[str, Any] | None = None) -> BenchCon
         raise ValueError(f"{where} {_flat(exc)}") from None
 
 
+def bench_only_config(args: Any) -> BenchConfig:
+    """The bench of a command that runs no campaign (``engage``, ``valve``):
+    :func:`bench_from_args`, with the file's ``[controller]`` and ``[campaign]`` tables
+    checked as a campaign checks them (a typo there was ignored without a word) though
+    unused."""
+    path = getattr(args, "config", None)
+    if path is not None:
+        data = read_toml(_config_path(path))
+        if "controller" in data:
+            load_config(path)
+        if "campaign" in data:
+            campaign_table(path)
+    return bench_from_args(args)
+
+
 def load_config(path: str | Path, command_kind: str | None = None
                 ) -> tuple[dict[str, Any], ControllerConfig]:
     """Read a campaign TOML file: the ``[bench]`` table (raw) and the resolved controller.

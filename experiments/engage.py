@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from experiments.config import bench_from_args
+from experiments.config import bench_only_config
 from experiments.metrics import engagement_time_s, max_abs_jerk, repeatability
 from experiments.plots import plot_engagement
 from experiments.profiles import fill_ramp_profile, load_profile, step_profile
@@ -82,7 +82,7 @@ def run_engage(args: argparse.Namespace) -> int:
         raise ValueError("--profile file needs --file PATH")
     else:
         check_input_file(args.file, "--file")
-    cfg = bench_from_args(args)
+    cfg = bench_only_config(args)
     ts = args.command_sample_time
     if not ts >= cfg.sample_time_s * (1 - 1e-9):
         raise ValueError(f"--command-sample-time {ts:g} s is shorter than the bench's sample "

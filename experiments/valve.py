@@ -40,7 +40,7 @@ from typing import Any
 import numpy as np
 
 from experiments import cache as _cache
-from experiments.config import bench_from_args
+from experiments.config import bench_only_config
 from experiments.results import ARRAY_KINDS, _atomic_write, load_arrays
 from identification.hysteresis import (
     EXPERIMENT_1_PEAKS_A,
@@ -500,7 +500,7 @@ def cli_valve(args: argparse.Namespace) -> int:
     from experiments.results import save_csv, save_json
 
     out: Path = check_output_dir(args.out, "--out")
-    cfg = bench_from_args(args)
+    cfg = bench_only_config(args)
     seed = args.seed or 0
     tests = list(TESTS) if args.test == "all" else [args.test]
     ctls = list(CONTROLLERS) if args.controller == "all" else [args.controller]
