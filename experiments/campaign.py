@@ -222,6 +222,7 @@ def run_campaign(bench: Bench, controller: LearningController | None = None, *,
         state = CampaignState(controller=controller or LearningController(),
                               iterations=iterations, meta=dict(meta or {}))
     out = None if out is None else Path(out)
+    _say_what_is_sent(bench, state.meta)
     bench = checked_bench(bench, state.meta)
     ctl = state.controller
     _check_command_range(bench, state)
@@ -262,6 +263,18 @@ def run_campaign(bench: Bench, controller: LearningController | None = None, *,
     if out is not None:
         write_results(state, out, plots=plots)
     return state
+
+
+def _say_what_is_sent(bench: Bench, meta: dict[str, Any]) -> None:
+    """Where the bench sends the plan as a valve current (a ``CurrentCommandBench``), the
+    result files say so (``command_sent``, ``valve_compensator``) as :func:`new_campaign`'s
+    do: a campaign run on one by hand labelled its currents bar."""
+    from ilc.current_command import CurrentCommandBench
+
+    if isinstance(bench, CurrentCommandBench):
+        meta.setdefault("command_sent", "current")
+        meta.setdefault("valve_compensator", {"name": getattr(bench.compensator, "name",
+                                                              type(bench.compensator).__name__)})
 
 
 def _check_command_range(bench: Bench, state: CampaignState) -> None:

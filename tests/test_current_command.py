@@ -134,3 +134,24 @@ def test_a_current_command_campaign_resumes_with_the_same_numbers(tmp_path):
     again = run_campaign(bench, state=state, out=tmp_path, plots=False)
     assert numbers(again.rows) == numbers(full.rows)
     assert again.meta["command_sent"] == "current"
+
+
+def test_a_campaign_run_by_hand_on_a_wrapped_bench_says_it_sent_currents(char, tmp_path):
+    """The README's recipe for a real valve: run_campaign on a CurrentCommandBench. Its files
+    said command_sent "pressure" and labelled the currents of results.mat bar."""
+    import json
+
+    import scipy.io
+
+    from ilc import LearningController
+
+    bench = CurrentCommandBench(make_bench(BenchConfig(), seed=0), HysteresisFeedforward(char))
+    run_campaign(bench, LearningController(default("pressure")), iterations=1, out=tmp_path,
+                 plots=False)
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["command_sent"] == "current"
+    doc = json.loads((tmp_path / "models.json").read_text())
+    assert doc["command_sent"] == "current" and doc["valve_compensator"]["name"] == "ff"
+    mat = scipy.io.loadmat(tmp_path / "results.mat", squeeze_me=True, struct_as_record=False)
+    assert mat["info"].command_sent_unit == "A" and mat["info"].command_unit == "bar"
+    assert mat["it01"].command.max() < 1.3 < mat["it01"].planned_command.max()
