@@ -117,20 +117,20 @@ def _add_plant_options(p: argparse.ArgumentParser) -> None:
                                              why=_BENCH_RANGE), default=None,
                    help="output inertia, kg m2 (default: the config file's, else 8.4)")
     p.add_argument("--seed", type=_int("--seed", 0), default=None,
-                   help="random seed (default 0)")
+                   help="random seed (default: the config file's [campaign] seed, else 0)")
     p.add_argument("--config", type=_path("--config", "file"), default=None,
                    help="TOML configuration file")
-    _add_bench_preset(p)
+    _add_bench_preset(p, "; a config file's [bench] table and --temperature, --inertia "
+                         "change it (default: the file's preset key, else default)")
 
 
-def _add_bench_preset(p: argparse.ArgumentParser) -> None:
+def _add_bench_preset(p: argparse.ArgumentParser, more: str = " (default: default)") -> None:
     from plant.config import BENCH_PRESETS
 
     p.add_argument("--bench-preset", choices=tuple(BENCH_PRESETS), default=None,
                    help="the simulated bench to start from: default (rigid shaft, held "
                         "input, encoders) or transmission (11 Hz shaft, governed input, "
-                        "60-tooth wheels); a config file's [bench] table and --temperature, "
-                        "--inertia change it (default: the file's preset key, else default)")
+                        "60-tooth wheels)" + more)
 
 
 DESCRIPTION = ("Reference-free iterative learning control of wet-clutch engagements, on the "
@@ -226,7 +226,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--inner-loop", choices=("none", "compound", "fuzzy-pid"),
                    default=None,
                    help="inner pressure loop under the learning controller (default compound; "
-                        "none: the LP drives the valve current)")
+                        "none: no loop, the plan in bar reaches the valve as a current "
+                        "through its open-loop hysteresis compensation)")
     p.add_argument("--solver", choices=("CLARABEL", "HIGHS", "OSQP"), default=None,
                    type=str.upper,
                    help=f"LP solver (default: the configured one, HIGHS in both presets); "

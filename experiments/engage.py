@@ -123,11 +123,13 @@ def run_engage(args: argparse.Namespace) -> int:
         save_csv(out / "repeat.csv", rows, list(rows[0]))
         rep = repeatability([r["engagement_time_s"] for r in rows])
         summary["repeat"] = rep
+        rule = ("" if repeat < 3 else  # the rate needs three distinct runs
+                f"; a frozen plan passes the convergence rule's time band "
+                f"{100 * rep['rule_pass_rate']:.1f} % of the time")
         print(f"{repeat} engagements of the same command: engagement time "
               f"{rep['mean_s']:.4f} s, std {1e3 * rep['std_s']:.1f} ms, range "
               f"{1e3 * rep['range_s']:.1f} ms; pairs more than 2 % apart "
-              f"{100 * rep['pair_out_of_band']:.1f} %; a frozen plan passes the "
-              f"convergence rule's time band {100 * rep['rule_pass_rate']:.1f} % of the time")
+              f"{100 * rep['pair_out_of_band']:.1f} %{rule}")
     save_json(out / "summary.json", summary)
     print(f"contact {summary['contact_time_s']:.3f} s, lock-up {summary['lockup_time_s']:.3f} s, "
           f"engagement {summary['engagement_time_s']:.3f} s -> {out}")

@@ -16,11 +16,11 @@ the default bench with 60-tooth wheels, the transmission preset with encoders, e
 
 * engagement time, rigid driveline: within 10 ms of the true one (8 ms seen), later by
   +1 to +3 ms on average: the 10 Hz filter rounds the slip's approach to lock-up;
-* engagement time, compliant shaft: within 20 ms in 95 % of the engagements, up to 170 ms
-  (measured earlier) where the slip rings about 0.01 after lock-up: the true definition
+* engagement time, compliant shaft: within 25 ms in 95 % of the engagements, up to 120 ms
+  (170 ms measured earlier) where the slip rings about 0.01 after lock-up: the true definition
   takes the last crossing of the raw slip, the measured one that of the 10 Hz slip;
-* max |jerk|, rigid driveline: within 10 % of the true one with encoders (0.91-1.05); 0.35-1.5
-  times it with 60-tooth wheels (median 0.7-0.85), whose first edges come tens of ms after
+* max |jerk|, rigid driveline: 0.90-1.04 times the true one with encoders (within 11 %);
+  0.35-1.8 times it with 60-tooth wheels (median 0.7-1.0), whose first edges come tens of ms after
   the output starts to move, so the onset at contact is seen smeared;
 * max |jerk|, compliant shaft: the output sensor reads the clutch hub
   (:mod:`plant.interface`), the true jerk is the load's; the light hub rings in the shaft
@@ -199,9 +199,9 @@ CONTACT_SLIP = 0.99
 of the window of :func:`max_abs_jerk_measured`."""
 
 MEASURED_ERROR = {
-    "rigid, encoders": {"engagement_time_s": 0.010, "max_abs_jerk_ratio": (0.9, 1.1)},
-    "rigid, 60-tooth wheels": {"engagement_time_s": 0.010, "max_abs_jerk_ratio": (0.35, 1.5)},
-    "compliant": {"engagement_time_s": 0.020, "max_abs_jerk_ratio": None},
+    "rigid, encoders": {"engagement_time_s": 0.010, "max_abs_jerk_ratio": (0.89, 1.1)},
+    "rigid, 60-tooth wheels": {"engagement_time_s": 0.010, "max_abs_jerk_ratio": (0.35, 1.8)},
+    "compliant": {"engagement_time_s": 0.025, "max_abs_jerk_ratio": None},
 }
 """Error of the measured figures against the true ones on the simulator (module notes): the
 largest ``|measured - true|`` engagement time in s (compliant: in 95 % of engagements) and

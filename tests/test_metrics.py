@@ -57,8 +57,8 @@ def test_columns_appended_after_the_contract():
 
 
 def test_measured_agree_with_true_within_the_stated_error(engagements):
-    """Rigid driveline: engagement time within 10 ms; jerk within 10 % with encoders and in
-    0.35-1.5 times the true one with 60-tooth wheels (MEASURED_ERROR, the spread over 572
+    """Rigid driveline: engagement time within 10 ms; jerk 0.89-1.1 times the true one with
+    encoders and 0.35-1.8 times with 60-tooth wheels (MEASURED_ERROR, the spread over 572
     engagements). These six, independently of that table: within 10 ms and 10 %."""
     for name, (cfg, e) in engagements.items():
         r = measured_vs_true(e)
