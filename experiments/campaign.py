@@ -267,8 +267,8 @@ def run_campaign(bench: Bench, controller: LearningController | None = None, *,
 
 def _say_what_is_sent(bench: Bench, meta: dict[str, Any]) -> None:
     """Where the bench sends the plan as a valve current (a ``CurrentCommandBench``), the
-    result files say so (``command_sent``, ``valve_compensator``) as :func:`new_campaign`'s
-    do: a campaign run on one by hand labelled its currents bar."""
+    result files say so (``command_sent``, ``valve_compensator``), as those of
+    :func:`new_campaign` do."""
     from ilc.current_command import CurrentCommandBench
 
     if isinstance(bench, CurrentCommandBench):

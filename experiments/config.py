@@ -246,8 +246,8 @@ def bench_from_args(args: Any, values: dict[str, Any] | None = None) -> BenchCon
 def bench_only_config(args: Any) -> BenchConfig:
     """The bench of a command that runs no campaign (``engage``, ``valve``):
     :func:`bench_from_args`, with the file's ``[controller]`` and ``[campaign]`` tables
-    checked as a campaign checks them (a typo there was ignored without a word) though
-    unused."""
+    checked as a campaign checks them, though unused: a mistake there is named, not
+    ignored."""
     path = getattr(args, "config", None)
     if path is not None:
         data = read_toml(_config_path(path))

@@ -124,10 +124,9 @@ def _death(exitcode: int | None) -> str:
 
 
 def _ignore_sigint() -> None:
-    """A pool worker's start: Ctrl-C is the sweep's to handle. The terminal sends SIGINT to
-    the whole process group; each worker printed a KeyboardInterrupt traceback and dropped
-    its campaign mid-engagement. The main process stops the sweep (a campaign's checkpoint
-    lets it continue when the sweep is run again); a worker finishes its task."""
+    """A pool worker's start: Ctrl-C is the sweep's to handle. A terminal sends SIGINT to
+    the whole process group; the main process stops the sweep (a campaign's checkpoint
+    lets it continue when the sweep is run again) and each worker finishes its task."""
     import signal
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)

@@ -453,8 +453,7 @@ def _bench_table(cfg: Any) -> dict[str, Any]:
     """``cfg`` as a ``[bench]`` table: the nearest preset (fewest fields apart), then the
     temperature, the inertia and every field that differs from that preset. Read back it is
     ``cfg`` to the bit; with ``--bench-preset NAME`` on the command line it is that preset
-    with the file's differences (all fields written out overrode every field the option's
-    preset set: the option did nothing, without a word)."""
+    with the file's differences, so the option still applies."""
     from plant import bench_preset
     from plant.config import BENCH_PRESETS
 
@@ -462,8 +461,7 @@ def _bench_table(cfg: Any) -> dict[str, Any]:
 
     def differences(name: str) -> dict[str, Any]:
         base = bench_preset(name).to_dict()
-        return {k: v for k, v in mine.items() if base[k] != v or (isinstance(v, float)
-                                                                  and math.isnan(v))}
+        return {k: v for k, v in mine.items() if base[k] != v}  # NaN differs from all
 
     name = min(BENCH_PRESETS, key=lambda n: len(differences(n)))
     keep = ("temperature_c", "inertia_kgm2")
