@@ -98,8 +98,8 @@ class LPData:
 
 
 def _coefficients(v: object, name: str, which: str) -> np.ndarray:
-    """A model's ``b`` or ``f`` as a 1-D float array; ``Refused`` for text or more than
-    one dimension (text was parsed and a 2-D array flattened into other coefficients)."""
+    """A model's ``b`` or ``f`` as a 1-D float array; ``Refused`` for what is not real
+    numbers or has more than one dimension (never parsed, never flattened)."""
     arr = np.atleast_1d(np.asarray(v))
     if arr.dtype.kind not in "iuf" or arr.ndim != 1:
         raise Refused(MODEL_INVALID, f"{name}: {which} must be a 1-D array of real numbers, "
