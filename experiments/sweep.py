@@ -298,6 +298,15 @@ def check_sweep_folder(out: Path, conditions: Sequence[Condition], iterations: i
     if not (out / SWEEP_JSON).is_file():
         raise ValueError(f"{out} is not empty and holds no sweep ({SWEEP_JSON}): a sweep "
                          "writes and removes files there; give a new or empty folder")
+    mine = {len(c.name) - len("plant_") for c in conditions if c.group == "random"}
+    there = {len(d.name) - len("plant_") for d in out.iterdir()
+             if d.is_dir() and d.name.startswith("plant_") and d.name[6:].isdigit()}
+    if mine and there and mine != there:  # e.g. 1000 plants grown to 1001
+        w, w2 = min(there), min(mine)
+        raise ValueError(f"{out} names its random plants with {w} digits (plant_{'0' * w}, "
+                         f"...), this sweep would name them with {w2} and run every plant "
+                         "again under the new names: run the further plants as a sweep of "
+                         "their own (another --out, --seed past the plants already run)")
     conflicts = [f"{c.name}: {why}" for c in conditions
                  if (why := condition_conflict(c, iterations, out, inner_loop)) is not None]
     if conflicts:

@@ -221,3 +221,16 @@ def test_edited_tuned_profiles_are_tuned_again(tmp_path, caplog):
         assert "ignoring the tuned feed-forward profiles" in caplog.text
         assert json.loads(path.read_text()) == good  # tuned again, the same profiles
         assert all(r["status"] == "ok" for r in _read(tmp_path / "baselines.csv"))
+
+
+def test_a_sweep_grown_past_a_power_of_ten_plants_is_refused(tmp_path):
+    """1000 random plants are plant_000 .. plant_999, 1001 are plant_0000 .. plant_1000:
+    grown in its folder, the sweep ran every plant again under the new names."""
+    from experiments.grid import expand_grid
+    from experiments.sweep import check_sweep_folder
+
+    (tmp_path / "sweep.json").write_text("{}")
+    (tmp_path / "plant_000").mkdir()
+    check_sweep_folder(tmp_path, expand_grid([40], [8.4], 1000), 1, "compound")  # continues
+    with pytest.raises(ValueError, match="with 3 digits .*with 4 and run every plant again"):
+        check_sweep_folder(tmp_path, expand_grid([40], [8.4], 1001), 1, "compound")
