@@ -53,6 +53,7 @@ from plant.interface import (
     Bench,
     Engagement,
     Measurement,
+    Truth,
     declared_command_range,
 )
 
@@ -196,6 +197,54 @@ def _source_sha256(mod) -> str | None:
         return None
 
 
+def _channels(m: Measurement, who: str) -> dict[str, np.ndarray]:
+    """The measurement's channels as float arrays of their own (a bench may hand out views of
+    buffers it reuses for the next record); ``BenchError`` for what is not 1-D real numbers
+    of one length. A masked sample (a DAQ's invalid one) becomes NaN, never its value."""
+    out = {}
+    for f in dataclasses.fields(m):
+        raw = getattr(m, f.name)
+        try:
+            a = np.ma.filled(np.ma.asarray(raw).astype(float), np.nan) \
+                if np.ma.isMaskedArray(raw) else np.asarray(raw)
+        except (TypeError, ValueError):
+            a = np.asarray([object()])
+        if a.dtype.kind not in "biuf":
+            raise BenchError(f"{who}: the measurement's {f.name} must be real numbers, got "
+                             f"{a.dtype}")
+        if a.ndim != 1:
+            raise BenchError(f"{who}: the measurement's {f.name} must be 1-D, got shape "
+                             f"{a.shape}")
+        out[f.name] = np.array(a, dtype=float)
+    sizes = {k: v.size for k, v in out.items()}
+    if len(set(sizes.values())) != 1:
+        raise BenchError(f"{who}: the measurement's channels differ in length: {sizes}")
+    return out
+
+
+def _truth_problem(truth: Any) -> str | None:
+    """What makes ``truth`` not a usable :class:`~plant.interface.Truth`, or None."""
+    if not isinstance(truth, Truth):
+        return f"a {type(truth).__name__}, not a plant.interface.Truth"
+    n = None
+    for f in dataclasses.fields(truth):
+        v = getattr(truth, f.name)
+        if f.name in ("contact_time_s", "lockup_time_s"):
+            if isinstance(v, bool) or not isinstance(v, int | float | np.integer | np.floating):
+                return f"{f.name} is {v!r}, not a number (NaN where there is none)"
+            continue
+        if v is None and f.default is None:
+            continue
+        a = np.asarray(v)
+        if a.dtype.kind not in "biuf" or a.ndim != 1:
+            return f"{f.name} is not a 1-D array of numbers"
+        if n is None:
+            n = a.size
+        elif a.size != n:
+            return f"{f.name} has {a.size} samples, t has {n}"
+    return None
+
+
 def check_bench(obj: Any, where: str) -> Bench:
     """``obj`` if it is a :class:`~plant.interface.Bench`, else ``ValueError`` naming ``where``.
 
@@ -308,7 +357,7 @@ class UserBench:
         self._bench = bench
         self._meta = meta
         self.sample_time = bench.sample_time
-        self._state_warned = self._long_warned = False  # each warning once per campaign
+        self._state_warned = self._long_warned = self._truth_warned = False  # once each
 
     def __getattr__(self, name: str) -> Any:
         if name.startswith("__") or name in ("_bench", "_meta"):
@@ -319,8 +368,10 @@ class UserBench:
                ) -> Engagement:
         """:meth:`plant.interface.Bench.engage` of the user's bench, with its result checked."""
         who = self._meta.get("bench_spec", "the bench")
+        sent = np.array(command, dtype=float)  # the bench gets its own copy: it may write
+        # into it (a DAQ buffer cleared after the engagement zeroed the controller's plan)
         try:
-            e = self._bench.engage(command, command_sample_time, kind=kind)
+            e = self._bench.engage(sent.copy(), command_sample_time, kind=kind)
         except Exception as exc:  # noqa: BLE001 - the user's code: report it, on one line
             raise BenchError(f"{who}: engage() raised {type(exc).__name__}: "
                              f"{_one_line(exc)}") from exc
@@ -330,16 +381,11 @@ class UserBench:
         m = e.measurement
         if not isinstance(m, Measurement):
             raise BenchError(f"{who}: engage() returned no Measurement")
-        try:
-            # copies: a bench may hand out views of buffers it reuses for the next record
-            arrays = {f.name: np.array(getattr(m, f.name), dtype=float)
-                      for f in dataclasses.fields(m)}
-        except (TypeError, ValueError):
-            raise BenchError(f"{who}: the measurement's channels must be arrays of numbers"
-                             ) from None
-        self._check_grid(arrays["t"], np.asarray(command).size * float(command_sample_time),
-                         str(who))
-        e = dataclasses.replace(e, measurement=dataclasses.replace(m, **arrays))
+        arrays = _channels(m, who)
+        self._check_grid(arrays["t"], sent.size * float(command_sample_time), str(who))
+        e = dataclasses.replace(e, command=sent, command_sample_time_s=float(command_sample_time),
+                                measurement=dataclasses.replace(m, **arrays),
+                                truth=self._checked_truth(e.truth, who))
         if self._meta.get("temperature_c") is None:
             temp = np.asarray(m.temperature_c, dtype=float)
             temp = temp[np.isfinite(temp)]
@@ -347,6 +393,21 @@ class UserBench:
                 self._meta["temperature_c"] = round(float(temp.mean()), 2)
                 self._meta["temperature_source"] = "measured"
         return e
+
+    def _checked_truth(self, truth: Any, who: str) -> Truth | None:
+        """``truth`` where it is a :class:`~plant.interface.Truth` of 1-D real arrays as long
+        as its ``t`` and real contact and lock-up times; else None, with a warning once (the
+        truth only scores, so the campaign goes on with the figures from the sensors)."""
+        if truth is None:
+            return None
+        why = _truth_problem(truth)
+        if why is None:
+            return truth
+        if not self._truth_warned:
+            log.warning("%s: engage() returned a truth that is not one (%s); the campaign "
+                        "scores such engagements from the sensors", who, why)
+            self._truth_warned = True
+        return None
 
     def _check_grid(self, t: np.ndarray, duration_s: float, who: str) -> None:
         """BenchError where the time stamps ``t`` are not the protocol's grid."""
@@ -381,7 +442,7 @@ class UserBench:
         who = self._meta.get("bench_spec", "the bench")
         try:
             state = get()
-            json.dumps(state, allow_nan=False)
+            json.dumps(state, allow_nan=False, sort_keys=True)  # as the checkpoint writes it
         except Exception as exc:  # noqa: BLE001 - the user's code
             if not self._state_warned:
                 log.warning("%s: get_state() failed (%s: %s); the checkpoint holds no bench "
@@ -457,6 +518,17 @@ def checked_bench(bench: Bench, meta: dict[str, Any]) -> Bench:
 
     if isinstance(bench, (SimulatedBench, CurrentCommandBench, UserBench)):
         return bench
+    try:
+        check_bench(bench, "the bench")
+    except ValueError:
+        raise
+    except Exception as exc:  # noqa: BLE001 - a property of the user's code that raises
+        raise BenchError(f"the bench: reading its sample_time or command_kind raised "
+                         f"{type(exc).__name__}: {_one_line(exc)}") from exc
+    for key, value in describe(bench, {}).items():  # what it declares, where meta is silent
+        if value is not None and key in ("temperature_c", "inertia_kgm2", "command_kind",
+                                         "temperature_source"):
+            meta.setdefault(key, value)
     return UserBench(bench, meta)
 
 

@@ -198,8 +198,9 @@ def run_campaign(bench: Bench, controller: LearningController | None = None, *,
         :class:`experiments.benches.UserBench` (a record off the protocol is a
         ``BenchError``).
     controller : LearningController, optional
-        The controller of a new campaign (default: the shipped default for a pressure
-        command); ignored when ``state`` is given.
+        The controller of a new campaign (default: the shipped default for the command the
+        bench declares, ``command_kind``, else a pressure command); ignored when ``state``
+        is given. Its command kind must be the bench's.
     iterations : int
         Optimised engagements after the feed-forward one (iteration 0); iterations 1..N.
     out : Path or str, optional
@@ -214,17 +215,31 @@ def run_campaign(bench: Bench, controller: LearningController | None = None, *,
     meta : dict, optional
         Campaign description for the result files (see :class:`CampaignState`).
     """
-    from experiments.benches import checked_bench
+    from experiments.benches import UserBench, checked_bench
 
-    if state is None:
-        if iterations < 1:
-            raise ValueError(f"iterations must be >= 1, got {iterations}")
-        state = CampaignState(controller=controller or LearningController(),
-                              iterations=iterations, meta=dict(meta or {}))
+    if state is not None:
+        meta = state.meta
+    elif iterations < 1:
+        raise ValueError(f"iterations must be >= 1, got {iterations}")
+    else:
+        meta = dict(meta or {})
     out = None if out is None else Path(out)
-    _say_what_is_sent(bench, state.meta)
-    bench = checked_bench(bench, state.meta)
+    _say_what_is_sent(bench, meta)
+    bench = checked_bench(bench, meta)  # a user's bench: checked, its declarations in meta
+    takes = meta.get("command_kind") if isinstance(bench, UserBench) else \
+        getattr(bench, "command_kind", None)
+    if state is None:
+        if controller is None:  # the shipped controller for what the bench takes
+            from ilc.presets import default
+
+            controller = LearningController(default(takes if takes == "current"
+                                                     else "pressure"))
+        state = CampaignState(controller=controller, iterations=iterations, meta=meta)
     ctl = state.controller
+    if takes is not None and takes != ctl.config.command_kind:
+        raise ValueError(f"the bench takes a {takes} command (its command_kind), the "
+                         f"controller plans a {ctl.config.command_kind} one: give it a "
+                         f"controller of ilc.presets.default({takes!r})")
     _check_command_range(bench, state)
     kind = ctl.config.command_kind
     ts = ctl.sample_time_s

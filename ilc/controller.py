@@ -816,8 +816,11 @@ class LearningController:
         campaign resumed from its checkpoint hands it the last engagement's record.
         ``ValueError`` for a record or command that is not one.
         """
+        if command is None:
+            raise ValueError("remember_record needs the command of the record (one value per "
+                             "sample_time_s, command units)")
         check_measurement(measurement, command=command, command_sample_time_s=self.sample_time_s,
-                          command_kind=self.config.command_kind)
+                          command_kind=self.config.command_kind)  # ValueError: not one
         self._keep_record(measurement, command)
 
     def _keep_record(self, measurement: Measurement, command: np.ndarray) -> None:

@@ -478,3 +478,116 @@ def test_example_bench_is_physical():
         make_bench(tempreature_c=40)
     with pytest.raises(ValueError, match="command_kind"):
         make_bench(command_kind="torque")
+
+
+class _Wrap:
+    """The example bench, handing its records through ``change(engagement, command)``."""
+
+    def __init__(self, change, **attrs):
+        from experiments.examples.user_bench import make_bench
+
+        self._b, self._change = make_bench(), change
+        self.sample_time = self._b.sample_time
+        for k, v in attrs.items():
+            setattr(self, k, v)
+
+    def engage(self, command, command_sample_time, *, kind):
+        e = self._b.engage(command, command_sample_time, kind=kind)
+        return self._change(e, command)
+
+
+def _zero_the_buffer(e, command):
+    command[:] = 0.0  # a DAQ buffer cleared after the engagement
+    return e
+
+
+def _bad_truth(e, command):
+    import dataclasses
+
+    return dataclasses.replace(e, truth=dataclasses.replace(e.truth, slip=e.truth.slip[:-7]))
+
+
+def _masked(e, command):
+    import dataclasses
+
+    p = np.ma.masked_array(e.measurement.pressure_bar, mask=np.zeros(e.measurement.t.size))
+    p.mask[200:350] = True  # the DAQ's invalid samples
+    return dataclasses.replace(e, measurement=dataclasses.replace(e.measurement, pressure_bar=p))
+
+
+def _column(e, command):
+    import dataclasses
+
+    m = e.measurement
+    return dataclasses.replace(e, measurement=dataclasses.replace(
+        m, pressure_bar=m.pressure_bar[:, None]))
+
+
+def test_run_campaign_keeps_the_plan_and_checks_truth_and_channels(tmp_path, caplog):
+    """Through the Python API: a bench writing into the command it was given left the plan
+    zeroed (every record then refused as an offset); a truth of other lengths was an
+    IndexError deep in the metrics, now dropped with a warning; masked samples were learnt
+    from as values, now NaN (refused); a 2-D channel a BenchError naming its shape."""
+    from experiments.benches import BenchError
+    from experiments.campaign import run_campaign
+
+    ref = run_campaign(_Wrap(lambda e, c: e), iterations=2, plots=False)
+    state = run_campaign(_Wrap(_zero_the_buffer), iterations=2, plots=False)
+    assert [r["gamma"] for r in state.rows] == [r["gamma"] for r in ref.rows]
+    assert state.controller.refused_measurements == 0
+    np.testing.assert_array_equal(state.traces["it01_command"], ref.traces["it01_command"])
+    assert state.traces["it01_command"].max() > 5.0
+    with caplog.at_level(logging.WARNING, logger="clutch_ilc"):
+        state = run_campaign(_Wrap(_bad_truth), iterations=1, plots=False)
+    assert "a truth that is not one (slip has" in caplog.text
+    assert math.isnan(state.rows[-1]["engagement_time_s"])  # scored from the sensors
+    assert math.isfinite(state.rows[-1]["engagement_time_measured_s"])
+    state = run_campaign(_Wrap(_masked), iterations=1, plots=False)
+    assert np.isnan(state.traces["it00_measured_pressure_bar"][200:350]).all()
+    with pytest.raises(BenchError, match="pressure_bar must be 1-D, got shape"):
+        run_campaign(_Wrap(_column), iterations=1, plots=False)
+
+
+def test_run_campaign_checks_what_the_bench_declares(tmp_path):
+    """sample_time and command_kind as --bench checks them; a declared current bench gets
+    the current preset, and a controller of the other kind is refused; a declared
+    temperature and inertia reach the result files."""
+    from experiments.benches import BenchError
+    from experiments.campaign import run_campaign, summary
+    from ilc import LearningController, presets
+
+    for bad, match in ((0, "sample_time is 0"), (None, "sample_time is None"),
+                       ("0.001", "sample_time is '0.001'")):
+        b = _Wrap(lambda e, c: e)
+        b.sample_time = bad
+        with pytest.raises(ValueError, match=match):
+            run_campaign(b, iterations=1, plots=False)
+
+    class Raises(_Wrap):
+        @property
+        def command_kind(self):
+            raise RuntimeError("EEPROM")
+
+    with pytest.raises(BenchError, match="raised RuntimeError: EEPROM"):
+        run_campaign(Raises(lambda e, c: e), iterations=1, plots=False)
+    with pytest.raises(ValueError, match="command_kind is 'Current'"):
+        run_campaign(_Wrap(lambda e, c: e, command_kind="Current"), iterations=1, plots=False)
+    with pytest.raises(ValueError, match="the bench takes a current command"):
+        run_campaign(_Wrap(lambda e, c: e, command_kind="current"),
+                     LearningController(presets.default("pressure")), iterations=1,
+                     plots=False)
+    declared = _Wrap(lambda e, c: e, temperature_c=55.0, inertia_kgm2=28.6)
+    s = summary(run_campaign(declared, iterations=1, plots=False))
+    assert (s["temperature_c"], s["inertia_kgm2"]) == (55.0, 28.6)
+
+
+def test_remember_record_needs_the_command():
+    from ilc import LearningController
+    from plant.interface import Measurement
+
+    n = 300
+    m = Measurement(t=np.arange(n) * 1e-3, current_a=np.full(n, 0.5),
+                    pressure_bar=np.full(n, 3.0), speed_in_rad_s=np.full(n, 100.0),
+                    speed_out_rad_s=np.zeros(n), temperature_c=np.full(n, 40.0))
+    with pytest.raises(ValueError, match="needs the command"):
+        LearningController().remember_record(m, None)
