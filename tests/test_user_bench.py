@@ -591,3 +591,26 @@ def test_remember_record_needs_the_command():
                     speed_out_rad_s=np.zeros(n), temperature_c=np.full(n, 40.0))
     with pytest.raises(ValueError, match="needs the command"):
         LearningController().remember_record(m, None)
+
+
+def test_a_complex_channel_and_a_get_state_of_mixed_keys(caplog):
+    """A complex channel lost its imaginary part with only a numpy warning; a get_state()
+    with int and str keys passed the check and killed the campaign in the checkpoint's
+    sorted dump. Now a BenchError naming the channel, and a logged run without bench state."""
+    import dataclasses
+
+    from experiments.benches import BenchError
+    from experiments.campaign import run_campaign
+
+    def complex_pressure(e, command):
+        m = e.measurement
+        return dataclasses.replace(e, measurement=dataclasses.replace(
+            m, pressure_bar=m.pressure_bar + 1e-3j))
+
+    with pytest.raises(BenchError, match="pressure_bar must be real numbers, got complex"):
+        run_campaign(_Wrap(complex_pressure), iterations=1, plots=False)
+    b = _Wrap(lambda e, c: e)
+    b.get_state = lambda: {1: "a", "x": 2}
+    with caplog.at_level(logging.WARNING, logger="clutch_ilc"):
+        state = run_campaign(b, iterations=1, plots=False, out=None)
+    assert state.bench_state is None and "get_state() failed" in caplog.text
