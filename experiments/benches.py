@@ -526,7 +526,7 @@ def checked_bench(bench: Bench, meta: dict[str, Any]) -> Bench:
         raise BenchError(f"the bench: reading its sample_time or command_kind raised "
                          f"{type(exc).__name__}: {_one_line(exc)}") from exc
     for key, value in describe(bench, {}).items():  # what it declares, where meta is silent
-        if value is not None and key in ("temperature_c", "inertia_kgm2", "command_kind",
+        if value is not None and key in ("temperature_c", "inertia_kgm2",
                                          "temperature_source"):
             meta.setdefault(key, value)
     return UserBench(bench, meta)

@@ -204,7 +204,8 @@ def run_campaign(bench: Bench, controller: LearningController | None = None, *,
     iterations : int
         Optimised engagements after the feed-forward one (iteration 0); iterations 1..N.
     out : Path or str, optional
-        Result folder: a checkpoint after every engagement, the result files at the end.
+        Result folder: a checkpoint after every engagement, the result files at the end. A
+        new campaign (no ``state``) refuses a folder that holds one.
     state : CampaignState, optional
         A campaign to continue (:func:`load_checkpoint`); the bench must be in the state
         it was saved in (:func:`resume`) for the same numbers.
@@ -215,7 +216,7 @@ def run_campaign(bench: Bench, controller: LearningController | None = None, *,
     meta : dict, optional
         Campaign description for the result files (see :class:`CampaignState`).
     """
-    from experiments.benches import UserBench, checked_bench
+    from experiments.benches import checked_bench
 
     if state is not None:
         meta = state.meta
@@ -224,10 +225,15 @@ def run_campaign(bench: Bench, controller: LearningController | None = None, *,
     else:
         meta = dict(meta or {})
     out = None if out is None else Path(out)
+    if state is None and out is not None:
+        from experiments import checkpoint
+
+        if checkpoint.exists(out) or result_files_in(out):  # another campaign's: not lost
+            raise ValueError(f"{out} holds a campaign: continue it with run_campaign(bench, "
+                             f"state=load_checkpoint(out)), or give another out")
     _say_what_is_sent(bench, meta)
     bench = checked_bench(bench, meta)  # a user's bench: checked, its declarations in meta
-    takes = meta.get("command_kind") if isinstance(bench, UserBench) else \
-        getattr(bench, "command_kind", None)
+    takes = getattr(bench, "command_kind", None)  # declared (checked above), or None
     if state is None:
         if controller is None:  # the shipped controller for what the bench takes
             from ilc.presets import default

@@ -477,3 +477,18 @@ def test_a_feed_forward_that_cannot_identify_the_slip_says_why(caplog):
     said = [r.getMessage() for r in caplog.records if "no models yet" in r.getMessage()]
     assert said and all("did not change while the clutch slipped" in m for m in said)
     assert "[controller.feedforward]" in said[0]
+
+
+def test_a_new_campaign_does_not_overwrite_another_in_its_folder(tmp_path):
+    """Through the API a new campaign into a folder holding one replaced its checkpoint (an
+    unfinished one could no longer be resumed) and left its summary beside the new
+    checkpoint; the command line refused it already (--force)."""
+    bench, state = new_campaign(iterations=1, temperature_c=40.0, inertia_kgm2=8.4, seed=0)
+    run_campaign(bench, state=state, out=tmp_path, plots=False)
+    before = (tmp_path / "checkpoint.json").read_text()
+    with pytest.raises(ValueError, match="holds a campaign: continue it"):
+        run_campaign(make_bench(temperature_c=70.0), iterations=1, out=str(tmp_path),
+                     plots=False)
+    assert (tmp_path / "checkpoint.json").read_text() == before
+    again = run_campaign(bench, state=load_checkpoint(tmp_path), out=tmp_path, plots=False)
+    assert again.done == 1
