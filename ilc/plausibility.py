@@ -12,7 +12,8 @@ rate was checked on seeds 0-49 (see ``tests/test_plausibility.py``).
 Tests, in this order (each sees the repairs of the ones before):
 
 1. ``nan``: NaN / inf runs. Up to ``nan_repair_max_s``: linear interpolation (at an end of
-   the record: the nearest valid sample); longer: refused.
+   the record: the nearest valid sample); longer: refused, but in the oil temperature,
+   which nothing the controller learns from reads (a rig without a thermometer).
 2. ``dropout``: a speed (pressure) at 0 between neighbours both far from 0: a shaft with
    inertia cannot stop and restart within milliseconds. Short: interpolated; long: refused.
    Not dropouts: a tooth wheel's zeros before its first two edges (leading zeros of the
@@ -395,6 +396,10 @@ class _Checker:
             if b - a <= limit:
                 self.add(ch, "nan", a, b, "repaired", f"{b - a} non-finite samples "
                          "interpolated")
+            elif ch == "temperature_c":  # a rig without an oil thermometer: nothing the
+                # controller learns from reads it, so the record stays usable
+                self.add(ch, "nan", a, b, "repaired", f"{b - a} non-finite samples: not "
+                         "measured (the controller does not use the oil temperature)")
             else:
                 self.add(ch, "nan", a, b, "refused", f"{b - a} non-finite samples, more "
                          f"than {limit}")

@@ -518,3 +518,36 @@ def test_a_previous_command_that_is_not_one_is_named():
     # a shorter previous command holds its last value: the same as the whole one here
     assert check_measurement(e.measurement, **kw, previous_command=a[:-5]).verdict == "ok"
 
+
+
+def test_a_rig_without_an_oil_thermometer_is_learnt_from():
+    """Temperature NaN throughout: every record was refused, though nothing the controller
+    learns from reads the temperature. Now noted as not measured; a NaN pressure of the
+    same length is still refused."""
+    from experiments.campaign import run_campaign
+    from ilc import LearningController
+
+    ctl = LearningController()
+    plan = ctl.feedforward_plan()
+    m = simulated_bench(BenchConfig(), seed=0).engage(plan.command, TS, kind="pressure").measurement
+    n = m.t.size
+    blind = dataclasses.replace(m, temperature_c=np.full(n, np.nan))
+    report = check_measurement(blind, command=plan.command, command_sample_time_s=TS)
+    assert not report.refused and "not measured" in report.summary()
+    nan_p = dataclasses.replace(m, pressure_bar=np.full(n, np.nan))
+    assert check_measurement(nan_p, command=plan.command, command_sample_time_s=TS).refused
+
+    class NoThermometer:
+        def __init__(self):
+            self._b = simulated_bench(BenchConfig(), seed=0)
+            self.sample_time = self._b.sample_time
+
+        def engage(self, command, command_sample_time, *, kind):
+            e = self._b.engage(command, command_sample_time, kind=kind)
+            m = e.measurement
+            return dataclasses.replace(e, measurement=dataclasses.replace(
+                m, temperature_c=np.full(m.t.size, np.nan)))
+
+    state = run_campaign(NoThermometer(), iterations=2, plots=False)
+    assert state.controller.refused_measurements == 0
+    assert state.rows[-1]["lp_status"] == "optimal"
