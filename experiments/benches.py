@@ -204,11 +204,9 @@ def _channels(m: Measurement, who: str) -> dict[str, np.ndarray]:
     out = {}
     for f in dataclasses.fields(m):
         raw = getattr(m, f.name)
-        try:
-            a = np.ma.filled(np.ma.asarray(raw).astype(float), np.nan) \
-                if np.ma.isMaskedArray(raw) else np.asarray(raw)
-        except (TypeError, ValueError):
-            a = np.asarray([object()])
+        a = np.asarray(raw)
+        if a.dtype.kind in "biuf" and np.ma.isMaskedArray(raw):
+            a = np.ma.filled(np.ma.asarray(raw, dtype=float), np.nan)
         if a.dtype.kind not in "biuf":
             raise BenchError(f"{who}: the measurement's {f.name} must be real numbers, got "
                              f"{a.dtype}")

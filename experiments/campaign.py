@@ -450,18 +450,15 @@ def _remember_last_record(state: CampaignState, out: Path) -> None:
     """Hand the controller the last engagement's record from the checkpoint's traces, for
     its frozen-record test (the controller's state holds no records); logged and skipped
     where the traces do not make one."""
-    from dataclasses import fields
-
-    from plant.interface import Measurement
+    from experiments.validation import measurement_from_traces
 
     if not state.rows:
         return
-    prefix = f"it{len(state.rows) - 1:02d}_"
+    last = len(state.rows) - 1
     try:
-        m = Measurement(**{f.name: state.traces[f"{prefix}measured_{f.name}"]
-                           for f in fields(Measurement)})
-        state.controller.remember_record(m, planned_command(state.traces, len(state.rows) - 1))
-    except (KeyError, ValueError, TypeError) as exc:
+        state.controller.remember_record(measurement_from_traces(state.traces, last),
+                                         planned_command(state.traces, last))
+    except (ValueError, TypeError) as exc:  # None for a record not in the traces
         log.info("%s: the last engagement's record is not in the checkpoint's traces (%s); "
                  "the frozen-record test starts with the next engagement", out, exc)
 

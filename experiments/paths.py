@@ -131,7 +131,8 @@ def check_input_file(path: str | os.PathLike | None, option: str) -> Path:
             raise ValueError(f"{option} {p} is a folder, not a file")
         if not p.exists():
             raise ValueError(f"{option} {p}: no such file")
-        if stat.S_ISFIFO(p.stat().st_mode) or stat.S_ISSOCK(p.stat().st_mode):
+        mode = p.stat().st_mode
+        if stat.S_ISFIFO(mode) or stat.S_ISSOCK(mode):
             raise ValueError(f"{option} {p} is a pipe, not a file")  # open() would wait
         with open(p, "rb"):
             pass

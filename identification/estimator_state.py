@@ -384,8 +384,8 @@ def _report_from_dict(d: Any) -> UpdateReport:
             kw[key] = float("nan")
         elif isinstance(val, str) and val in ("inf", "-inf"):
             kw[key] = float(val)
-        elif isinstance(val, Real) and not isinstance(val, bool) and _float_or_nan(val) == \
-                _float_or_nan(val):
+        elif isinstance(val, Real) and not isinstance(val, bool) \
+                and not math.isnan(_float_or_nan(val)):
             kw[key] = float(val)
         else:
             raise ValueError(f"key 'last_report.{key}': expected a number, None (NaN), "

@@ -490,12 +490,14 @@ class ControllerConfig:
                                  f"{TAIL_PART_MAX_S:g} s: a rate of at least "
                                  f"{(self.lp.u_ub - self.lp.u_lb) / TAIL_PART_MAX_S:.3g} "
                                  f"command units per s")
-        if not any(int(round(d / self.lp.sample_time_s)) for _, _, d in
-                   self.feedforward.segments):  # FeedforwardProfile.command samples each
+        try:
+            self.feedforward.command(self.lp.sample_time_s)
+        except ValueError:  # no segment lasts half a sample
             longest = max((d for _, _, d in self.feedforward.segments), default=0.0)
             raise ValueError(f"lp.sample_time_s = {self.lp.sample_time_s:g} s is at least "
                              f"twice the feed-forward profile's longest segment "
-                             f"({longest:g} s): the first engagement would have no sample")
+                             f"({longest:g} s): the first engagement would have no "
+                             "sample") from None
         if self.lp.sddot_max_per_s2 > self.comfort_sddot_max_per_s2:
             log.warning("the LP's slip-acceleration bound lp.sddot_max_per_s2 = %g /s^2 lies "
                         "above the comfort limit comfort_sddot_max_per_s2 = %g /s^2: the LP "

@@ -73,7 +73,8 @@ def read_toml(path: str | Path) -> dict[str, Any]:
     """
     path = Path(path)
     try:
-        if stat.S_ISFIFO(path.stat().st_mode) or stat.S_ISSOCK(path.stat().st_mode):
+        mode = path.stat().st_mode
+        if stat.S_ISFIFO(mode) or stat.S_ISSOCK(mode):
             # a pipe (a shell's <(...)) is read once, and a command reads its tables in
             # turn: the later ones came back empty, without a word
             raise ValueError(f"config file {path} is a pipe, not a file: write the "
