@@ -49,6 +49,12 @@ def detect_contact(t_s: np.ndarray, speed_in_rad_s: np.ndarray, speed_out_rad_s:
        single-edge blips at a nearly standing shaft do not count,
     4. and refines it by a straight line through the rate's rise there, extrapolated back
        to the drag rate.
+    5. In cold oil the drag of the open clutch (highest in viscous oil, and rising as the
+       piston closes the gap) can bring the load up to speed before the plates touch, and
+       the slip drop of step 1 is the drag's (:func:`_drag_moved`). Steps 2-4 are then run
+       again from the first time the slip's fall rate rises past the drag-phase rate
+       before (:func:`_past_drag`); where that contact is more than :data:`DRAG_AGREE_S`
+       later than the first, it is the one.
 
     On the simulated bench (M/T encoders) the error is a few ms when the contact transmits
     torque at once, up to about 10 ms when the torque builds up slowly (heavy load); a
@@ -97,7 +103,24 @@ def detect_contact(t_s: np.ndarray, speed_in_rad_s: np.ndarray, speed_out_rad_s:
     if below.size == 0:
         return math.nan
     k_drop = int(below[0])
-    k_hi = min(k_drop + int(0.05 / dt), s.size)
+    refine = _rise_start(t, r, k_drop, rise_fraction, window_s, search_s)
+    if moving.size == 0 or not _drag_moved(t, s, r, w_out, speed_in_rad_s, int(moving[0]),
+                                           k_drop, refine, window_s):
+        return refine
+    k_drag = _past_drag(t, r, k_drop, int(moving[0]))
+    if k_drag > k_drop:
+        later = _rise_start(t, r, k_drag, rise_fraction, window_s, search_s)
+        if later - refine > DRAG_AGREE_S:
+            return later
+    return refine
+
+
+def _rise_start(t: np.ndarray, r: np.ndarray, k_drop: int, rise_fraction: float,
+                window_s: float, search_s: float) -> float:
+    """Steps 2-4 of :func:`detect_contact`: where the slip rate ``r`` (1/s) began its rise
+    to the drop at ``k_drop``, s."""
+    dt = float(t[1] - t[0])
+    k_hi = min(k_drop + int(0.05 / dt), r.size)
     k_peak = k_drop + int(np.argmax(r[k_drop:k_hi]))
     peak = float(r[k_peak])
     k_lo = max(k_drop - int(search_s / dt), 0)
@@ -118,6 +141,87 @@ def detect_contact(t_s: np.ndarray, speed_in_rad_s: np.ndarray, speed_out_rad_s:
     if slope <= 0:
         return float(t[k_c])
     return float(np.clip((base - icpt) / slope, t[max(k_c - 2 * n_fit, 0)], t[k_c]))
+
+
+DRAG_AGREE_S = 0.02
+"""Where the contact found past the drag (:func:`_past_drag`) is no more than this later
+than the one found from the first big drop, the first stands (the detector's own error
+is about 10 ms), s."""
+
+DRAG_LAG_S = 0.1
+"""How long before a sample the window of its drag-phase rate ends in :func:`_past_drag`,
+s (a slow torque build-up must not reach into it)."""
+
+DRAG_WINDOW_S = 0.1
+"""Length of the window whose median slip fall rate is the drag-phase rate in
+:func:`_past_drag`, s."""
+
+DRAG_RATE_RATIO = 2.0
+"""A slip fall rate this many times the drag-phase rate is a contact's (:func:`_past_drag`)."""
+
+
+DRAG_CONSISTENCY = 4.0
+"""Largest ratio of the drag-phase output acceleration to the mean acceleration from rest to
+the output's first reading that :func:`_drag_moved` takes as one drag acting since the start
+(the drag rises as the piston closes the gap, by about 2 times on the simulated bench)."""
+
+
+def _drag_moved(t: np.ndarray, s: np.ndarray, r: np.ndarray, w_out: np.ndarray,
+                w_in: np.ndarray, k_first: int, k_drop: int, contact_s: float,
+                window_s: float) -> bool:
+    """Whether the oil drag, not a contact, made the slip drop at ``k_drop``.
+
+    The drag-phase rate is the median slip fall rate from the output's first reading
+    (sample ``k_first``) to the contact found from the drop (``contact_s``), or to the
+    drop where that leaves too few samples. The drag made the drop where that rate,
+    over the time from the first reading to the drop, explains at least half the slip's
+    fall in it, and where it is the drag that moved the output from rest: the output
+    acceleration it gives is at most :data:`DRAG_CONSISTENCY` times the mean one from rest
+    to the first reading (a contact before the first reading gives a rate the record's
+    start cannot have had).
+    """
+    dt = float(t[1] - t[0])
+    guard = max(int(round(window_s / dt)), 3)
+    a = k_first + guard
+    b = int(np.searchsorted(t, contact_s)) - guard
+    if b - a < guard:
+        b = k_drop
+    if b - a < guard:
+        return False
+    rate = float(np.median(r[a:b]))
+    fall = float(s[k_first] - s[k_drop])
+    if not rate * (t[k_drop] - t[k_first]) >= 0.5 * fall:
+        return False
+    speed_in = float(np.nanmedian(np.asarray(w_in, dtype=float)[:k_drop + 1]))
+    from_rest = float(w_out[k_first]) / max(float(t[k_first] - t[0]), dt)
+    return bool(rate * speed_in <= DRAG_CONSISTENCY * from_rest)
+
+
+def _past_drag(t: np.ndarray, r: np.ndarray, k_drop: int, k_first: int) -> int:
+    """The first sample from ``k_drop`` on at which the slip fall rate ``r`` (1/s) rises
+    past what the oil drag gives, -1 where none does (see :func:`detect_contact`).
+
+    The drag-phase rate at sample k is the median rate over the :data:`DRAG_WINDOW_S` that
+    ends :data:`DRAG_LAG_S` before k (from the output's first reading ``k_first`` on); the
+    rate past it is one whose mean over the next 10 ms is at least
+    :data:`DRAG_RATE_RATIO` times that and four of the window's noise deviations above
+    it (the drag of a closing gap rises by tens of per cent over that lag, a contact's
+    friction torque by many times).
+    """
+    dt = float(t[1] - t[0])
+    lag = max(int(round(DRAG_LAG_S / dt)), 1)
+    win = max(int(round(DRAG_WINDOW_S / dt)), 3)
+    guard = max(int(round(0.02 / dt)), 3)  # the rate's own fit window at the first reading
+    start = k_first + guard
+    n_keep = max(int(round(0.01 / dt)), 1)
+    ahead = np.convolve(r, np.ones(n_keep) / n_keep, mode="full")[n_keep - 1:]
+    for k in range(max(k_drop, start + guard + lag), r.size):
+        pre = r[max(k - lag - win, start):k - lag]
+        drag = float(np.median(pre))
+        noise = 1.4826 * float(np.median(np.abs(pre - drag)))
+        if ahead[k] >= DRAG_RATE_RATIO * drag and ahead[k] - drag >= 4.0 * noise:
+            return k
+    return -1
 
 
 def piston_stop_time(t_s: np.ndarray, pressure_bar: np.ndarray, current_a: np.ndarray, *,

@@ -367,3 +367,75 @@ def test_secant_memory_survives_a_checkpoint():
     assert LearningController.from_state_dict(state)._p1_secant == ctl._p1_secant
     del state["p1_secant"]
     assert LearningController.from_state_dict(state)._p1_secant is None
+
+
+def cold_drag_speeds(t_contact, alpha_drag, alpha_peak, rise_s, seed, w_in=50.0, ts=1e-3,
+                     duration=0.8):
+    """Output speed in cold oil: the open clutch's drag accelerates the load from the start
+    (``alpha_drag`` rad/s^2, doubling as the piston closes the gap), then the friction
+    torque ramps up from contact; measured by the bench's M/T encoder model."""
+    t = np.arange(int(duration / ts)) * ts
+    drag = alpha_drag * (1.0 + np.minimum(t, t_contact) / t_contact)
+    alpha = drag + np.clip((t - t_contact) / rise_s, 0.0, 1.0) * alpha_peak
+    w_out = np.concatenate([[0.0], np.cumsum(alpha[:-1]) * ts])
+    theta = np.concatenate([[0.0], np.cumsum(0.5 * (w_out[1:] + w_out[:-1])) * ts])
+    rng = np.random.default_rng(seed)
+    lines = rng.standard_normal(4096) * 0.05
+    dtheta = 2 * np.pi / 4096
+    th = np.concatenate([np.zeros(5), theta]) + rng.uniform(0, dtheta)
+    w_meas = kernel.encoder_mt(th, 5, ts, dtheta, 4, lines, 1e-6)
+    th_in = np.concatenate([w_in * (np.arange(-5, 0) * ts), w_in * t])
+    w_in_meas = kernel.encoder_mt(th_in, 5, ts, dtheta, 4, lines[::-1].copy(), 1e-6)
+    return t, w_in_meas, w_meas
+
+
+@pytest.mark.parametrize("seed", range(3))
+@pytest.mark.parametrize(("alpha_drag", "t_contact", "alpha_peak", "rise_s"),
+                         [(4.0, 0.40, 60.0, 0.02), (6.0, 0.55, 60.0, 0.02),
+                          (3.0, 0.50, 15.0, 0.08)])
+def test_contact_detected_past_the_cold_oil_drag(seed, alpha_drag, t_contact, alpha_peak,
+                                                 rise_s):
+    """Cold oil: the drag alone brings the slip 0.03 below its start 0.1-0.3 s before the
+    plates touch (a first drop the old rule took for the contact); the contact is found
+    within 10 ms all the same."""
+    t, w_in, w_out = cold_drag_speeds(t_contact, alpha_drag, alpha_peak, rise_s, seed)
+    slip = (w_in - w_out) / w_in
+    first_drop = t[np.flatnonzero(slip < 0.97)[0]]
+    assert first_drop < t_contact - 0.1  # the drag's drop comes first
+    assert detect_contact(t, w_in, w_out) == pytest.approx(t_contact, abs=0.010)
+
+
+def test_contact_on_the_simulated_bench_in_cold_oil():
+    """The default bench at 20 C and 10 C (oil 3 and 8 times as viscous as at 40 C): the
+    drag takes the slip 0.07-0.24 below its start before the feed-forward fill reaches the
+    plates; the contact the speeds give is within 15 ms of the true one."""
+    from experiments.campaign import new_campaign
+
+    for temperature_c in (20.0, 10.0):
+        bench, state = new_campaign(iterations=1, temperature_c=temperature_c,
+                                    inertia_kgm2=8.4, seed=1)
+        ctl = state.controller
+        e = bench.engage(ctl.feedforward_plan().command, ctl.sample_time_s, kind="pressure")
+        m = e.measurement
+        tc = e.truth.contact_time_s
+        k = int(np.searchsorted(e.truth.t, tc))
+        assert e.truth.slip[k] < 0.93  # the drag's share of the slip before contact
+        assert detect_contact(m.t, m.speed_in_rad_s, m.speed_out_rad_s) == \
+            pytest.approx(tc, abs=0.015)
+
+
+def test_a_cold_heavy_campaign_converges():
+    """10 C, 28.6 kg m2: with the contact found past the drag the campaign converges by
+    iteration 10 within the jerk limit (before, every detected contact was 0.4-0.6 s early
+    and the final jerk 960-1100 rad/s3)."""
+    from experiments.campaign import converged_iteration, new_campaign, run_campaign
+
+    bench, state = new_campaign(iterations=10, temperature_c=10.0, inertia_kgm2=28.6, seed=1)
+    state = run_campaign(bench, state=state, plots=False)
+    conv = converged_iteration(state.rows)
+    assert conv is not None and conv <= 10
+    last = state.rows[-1]
+    assert float(last["max_abs_jerk"]) <= float(last["jerk_limit"])
+    contact_error = [abs(float(r["t_start_s"]) - float(r["t_contact_true_s"]))
+                     for r in state.rows]
+    assert np.median(contact_error) < 0.02
