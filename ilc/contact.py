@@ -86,7 +86,7 @@ def detect_contact(t_s: np.ndarray, speed_in_rad_s: np.ndarray, speed_out_rad_s:
         raise ValueError("t_s and the speeds must have the same length (at least 10 samples)")
     # an encoder reads 0 until the shaft has turned through two edges: the first reading
     # is a step from 0 that no torque caused; ramp from rest to it instead
-    moving = np.flatnonzero(np.isfinite(w_out) & (w_out > 0))
+    moving = np.flatnonzero(np.isfinite(w_out) & (w_out != 0))  # a load torque: it may roll back
     if moving.size and moving[0] > 0:
         k0 = int(moving[0])
         w_out[:k0] = w_out[k0] * (t[:k0] - t[0]) / max(t[k0] - t[0], 1e-12)

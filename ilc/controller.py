@@ -37,6 +37,16 @@ from plant.interface import Measurement, normalized_slip
 log = logging.getLogger("ilc")
 
 
+STOP_LEAD_S = 0.015
+"""How much earlier than the speeds' contact a piston's stop in the line pressure must be
+to be taken instead, s: beyond the speed detector's own error (up to about 10 ms where the
+torque builds up slowly), so that it only corrects contacts the speeds see late (measured:
+docs/design-notes.md, "The piston's stop before the speeds' contact")."""
+
+STOP_SEARCH_PAST_S = 0.02
+"""The piston's stop is searched up to this long after the speeds' contact, s."""
+
+
 @dataclass
 class Plan:
     """One planned engagement: the LP result and the command sent to the bench.
@@ -732,6 +742,12 @@ class LearningController:
         is taken where it shows, searched from the earliest plausible contact to the wheel's
         first reading (the torque has moved the hub by then); where the piston arrived too
         gently to show, the speeds tell.
+
+        Elsewhere, too, a piston's stop more than :data:`STOP_LEAD_S` before the speeds'
+        contact is the contact: the speeds see the torque, and where the first touch
+        transmits little of it (a soft contact in thin oil at a heavy load, a load torque
+        to overcome first, a sensor that cannot see a shaft rolling back) they find the
+        contact tens of ms late, the pressure at the touch itself.
         """
         w = np.asarray(raw.speed_out_rad_s, dtype=float)
         moving = np.flatnonzero(w > 0)
@@ -744,8 +760,18 @@ class LearningController:
                 log.debug("contact from the piston's stop in the line pressure: %.3f s",
                           t_stop)
                 return t_stop
-        return detect_contact(conditioned.t, conditioned.speed_in_rad_s,
-                              conditioned.speed_out_rad_s)
+        t_speeds = detect_contact(conditioned.t, conditioned.speed_in_rad_s,
+                                  conditioned.speed_out_rad_s)
+        if not math.isfinite(t_speeds):
+            return t_speeds
+        t_stop = piston_stop_time(raw.t, raw.pressure_bar, raw.current_a,
+                                  after_s=self._earliest_plausible_s(plan),
+                                  before_s=t_speeds + STOP_SEARCH_PAST_S)
+        if math.isfinite(t_stop) and t_speeds - t_stop > STOP_LEAD_S:
+            log.debug("contact from the piston's stop in the line pressure: %.3f s (the "
+                      "speeds: %.3f s)", t_stop, t_speeds)
+            return t_stop
+        return t_speeds
 
     def _earliest_plausible_s(self, plan: Plan) -> float:
         """Earliest plausible contact of ``plan``'s engagement, s (see _plausible_contact)."""

@@ -59,7 +59,7 @@ def test_back_after_one_faulty_engagement(clean, name, where):
 @pytest.mark.parametrize("name", [
     "step 40->70 C",
     pytest.param("step 8.4->28.6 kg m2", marks=pytest.mark.xfail(
-        strict=True, reason="measured: converged again 8 engagements after the step; p1 "
+        strict=True, reason="measured: converged again 7 engagements after the step; p1 "
                             "has to rise from about 4.5 to 9.6 bar")),
 ])
 def test_converged_again_after_a_plant_step(name):

@@ -439,3 +439,43 @@ def test_a_cold_heavy_campaign_converges():
     contact_error = [abs(float(r["t_start_s"]) - float(r["t_contact_true_s"]))
                      for r in state.rows]
     assert np.median(contact_error) < 0.02
+
+
+@pytest.mark.parametrize("load_torque_nm", [50.0, 150.0])
+def test_a_load_torque_to_overcome_does_not_delay_the_contact(load_torque_nm):
+    """70 C, 28.6 kg m2, a constant load torque: the friction torque has to overcome it
+    before the load moves, and the speeds see the contact 30-75 ms late; the piston's stop
+    in the line pressure, more than STOP_LEAD_S before it, is taken instead (within 3 ms
+    of the true contact)."""
+    from experiments.campaign import new_campaign
+    from ilc.controller import STOP_LEAD_S, Plan
+    from ilc.speeds import condition_measurement
+    from plant import BenchConfig
+
+    bench, state = new_campaign(iterations=1, temperature_c=70.0, inertia_kgm2=28.6, seed=1,
+                                bench_config=BenchConfig(load_torque_nm=load_torque_nm))
+    ctl = state.controller
+    cmd = np.concatenate([np.full(40, 8.0), np.full(30, 4.0), np.linspace(4.0, 12.0, 60),
+                          np.full(80, 12.0)])
+    e = bench.engage(cmd, 0.01, kind="pressure")
+    report = ctl.initialise(Plan(result=None, used=None, command=cmd), e.measurement)
+    m = condition_measurement(e.measurement)
+    speeds = detect_contact(m.t, m.speed_in_rad_s, m.speed_out_rad_s)
+    assert speeds - e.truth.contact_time_s > 2 * STOP_LEAD_S
+    assert report.t_start_s == pytest.approx(e.truth.contact_time_s, abs=0.003)
+
+
+def test_contact_of_a_load_rolling_back_read_by_a_signed_speed():
+    """A load torque at standstill rolls the load back (-6 rad/s^2) until the clutch holds
+    it; a sensor that knows the direction (a quadrature encoder) reads negative speeds.
+    They are the shaft's motion, not an encoder's blind time to be ramped over: the contact
+    at 0.3 s is found within 5 ms (35 ms late when the negative readings were overwritten)."""
+    ts, t_contact = 1e-3, 0.3
+    t = np.arange(800) * ts
+    alpha = np.where(t < t_contact, -6.0,
+                     -6.0 + np.clip((t - t_contact) / 0.02, 0.0, 1.0) * 66.0)
+    w_out = np.concatenate([[0.0], np.cumsum(alpha[:-1]) * ts])
+    w_out += 0.01 * np.random.default_rng(0).standard_normal(w_out.size)
+    w_out[:3] = 0.0  # nothing to read before the first edges
+    assert detect_contact(t, np.full_like(t, 50.0), w_out) == pytest.approx(t_contact,
+                                                                             abs=0.005)
