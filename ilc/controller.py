@@ -43,6 +43,10 @@ to be taken instead, s: beyond the speed detector's own error (up to about 10 ms
 torque builds up slowly), so that it only corrects contacts the speeds see late (measured:
 docs/design-notes.md, "The piston's stop before the speeds' contact")."""
 
+STOP_KISS_TOLERANCE_BAR = 0.5
+"""A piston's stop whose line pressure stays more than this below the kiss-point estimate
+is a stop short of the plates, not a contact, bar (``_stopped_at_the_plates``)."""
+
 STOP_SEARCH_PAST_S = 0.02
 """The piston's stop is searched up to this long after the speeds' contact, s."""
 
@@ -747,7 +751,9 @@ class LearningController:
         contact is the contact: the speeds see the torque, and where the first touch
         transmits little of it (a soft contact in thin oil at a heavy load, a load torque
         to overcome first, a sensor that cannot see a shaft rolling back) they find the
-        contact tens of ms late, the pressure at the touch itself.
+        contact tens of ms late, the pressure at the touch itself. A stop whose pressure
+        lies below the kiss point is the piston against its spring short of the plates, and
+        is not taken.
         """
         w = np.asarray(raw.speed_out_rad_s, dtype=float)
         moving = np.flatnonzero(w > 0)
@@ -767,11 +773,27 @@ class LearningController:
         t_stop = piston_stop_time(raw.t, raw.pressure_bar, raw.current_a,
                                   after_s=self._earliest_plausible_s(plan),
                                   before_s=t_speeds + STOP_SEARCH_PAST_S)
-        if math.isfinite(t_stop) and t_speeds - t_stop > STOP_LEAD_S:
+        if math.isfinite(t_stop) and t_speeds - t_stop > STOP_LEAD_S \
+                and self._stopped_at_the_plates(raw, t_stop):
             log.debug("contact from the piston's stop in the line pressure: %.3f s (the "
                       "speeds: %.3f s)", t_stop, t_speeds)
             return t_stop
         return t_speeds
+
+    def _stopped_at_the_plates(self, raw: Measurement, t_stop_s: float) -> bool:
+        """Whether a piston's stop at ``t_stop_s`` was against the plates, not against its
+        spring short of them: the line pressure over the 5-20 ms after it at least the kiss
+        point less :data:`STOP_KISS_TOLERANCE_BAR` (a piston held below the kiss point stops
+        where the pressure balances its spring, and creeps in once the pressure rises).
+        True where there is no kiss-point estimate yet (the feed-forward engagement, whose
+        fill pulse is the strongest the controller sends)."""
+        kiss = self.kiss_point_bar()
+        if not math.isfinite(kiss):
+            return True
+        after = (raw.t >= t_stop_s + 0.005) & (raw.t <= t_stop_s + 0.02)
+        p = np.asarray(raw.pressure_bar, dtype=float)[after]
+        p = p[np.isfinite(p)]
+        return bool(p.size) and float(np.median(p)) >= kiss - STOP_KISS_TOLERANCE_BAR
 
     def _earliest_plausible_s(self, plan: Plan) -> float:
         """Earliest plausible contact of ``plan``'s engagement, s (see _plausible_contact)."""

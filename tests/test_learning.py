@@ -479,3 +479,34 @@ def test_contact_of_a_load_rolling_back_read_by_a_signed_speed():
     w_out[:3] = 0.0  # nothing to read before the first edges
     assert detect_contact(t, np.full_like(t, 50.0), w_out) == pytest.approx(t_contact,
                                                                              abs=0.005)
+
+
+def test_a_piston_stopped_short_of_the_plates_is_no_contact():
+    """A pressure stop below the kiss point: the piston stopped short of the plates (or
+    went back on its spring) and meets them only when the ramp has raised the pressure;
+    the speeds' contact stands, not that stop."""
+    from experiments.campaign import new_campaign
+    from ilc.controller import Plan
+    from ilc.speeds import condition_measurement
+
+    bench, state = new_campaign(iterations=1, temperature_c=40.0, inertia_kgm2=8.4, seed=1)
+    ctl = state.controller
+    warm = np.concatenate([np.full(40, 8.0), np.full(30, 4.0), np.linspace(4.0, 12.0, 60),
+                           np.full(80, 12.0)])
+    e = bench.engage(warm, 0.01, kind="pressure")
+    ctl.initialise(Plan(result=None, used=None, command=warm), e.measurement)
+    kiss = ctl.kiss_point_bar()
+    assert 2.0 < kiss < 4.0
+    # a fill that ends just short of the plates, a dip to zero (the spring pushes the
+    # piston back) and a ramp from 1.2 bar: the pressure rebounds at 1.5-2 bar, a stop
+    cmd = np.concatenate([np.full(13, 8.0), [5.4, 0.0], np.linspace(1.24, 12.0, 70),
+                          np.full(110, 12.0)])
+    e = bench.engage(cmd, 0.01, kind="pressure")
+    m = e.measurement
+    stop = piston_stop_time(m.t, m.pressure_bar, m.current_a, after_s=0.02)
+    assert e.truth.contact_time_s - stop > 0.05  # a stop well before the plates meet
+    after = (m.t >= stop + 0.005) & (m.t <= stop + 0.02)
+    assert np.median(m.pressure_bar[after]) < kiss - 0.5
+    plan = Plan(result=None, used=None, command=cmd)
+    t = ctl._contact_time(m, condition_measurement(m), plan)
+    assert t == pytest.approx(e.truth.contact_time_s, abs=0.015)
