@@ -37,11 +37,13 @@ from plant.interface import Measurement, normalized_slip
 log = logging.getLogger("ilc")
 
 
-STOP_LEAD_S = 0.015
+STOP_LEAD_S = 0.025
 """How much earlier than the speeds' contact a piston's stop in the line pressure must be
 to be taken instead, s: beyond the speed detector's own error (up to about 10 ms where the
-torque builds up slowly), so that it only corrects contacts the speeds see late (measured:
-docs/design-notes.md, "The piston's stop before the speeds' contact")."""
+torque builds up slowly) and beyond the stop's own lead in more viscous oil (at 30 C the
+valve's transient at the end of the fill shows as a stop 15-30 ms before the touch), so
+that it only corrects contacts the speeds see late (measured: docs/design-notes.md, "The
+contact in cold oil and where the first touch moves nothing")."""
 
 STOP_KISS_TOLERANCE_BAR = 0.5
 """A piston's stop whose line pressure stays more than this below the kiss-point estimate

@@ -444,7 +444,7 @@ def test_a_cold_heavy_campaign_converges():
 @pytest.mark.parametrize("load_torque_nm", [50.0, 150.0])
 def test_a_load_torque_to_overcome_does_not_delay_the_contact(load_torque_nm):
     """70 C, 28.6 kg m2, a constant load torque: the friction torque has to overcome it
-    before the load moves, and the speeds see the contact 30-75 ms late; the piston's stop
+    before the load moves, and the speeds see the contact 32-75 ms late; the piston's stop
     in the line pressure, more than STOP_LEAD_S before it, is taken instead (within 3 ms
     of the true contact)."""
     from experiments.campaign import new_campaign
@@ -461,7 +461,7 @@ def test_a_load_torque_to_overcome_does_not_delay_the_contact(load_torque_nm):
     report = ctl.initialise(Plan(result=None, used=None, command=cmd), e.measurement)
     m = condition_measurement(e.measurement)
     speeds = detect_contact(m.t, m.speed_in_rad_s, m.speed_out_rad_s)
-    assert speeds - e.truth.contact_time_s > 2 * STOP_LEAD_S
+    assert speeds - e.truth.contact_time_s > STOP_LEAD_S
     assert report.t_start_s == pytest.approx(e.truth.contact_time_s, abs=0.003)
 
 
