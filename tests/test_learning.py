@@ -406,7 +406,7 @@ def test_contact_detected_past_the_cold_oil_drag(seed, alpha_drag, t_contact, al
 
 
 def test_contact_on_the_simulated_bench_in_cold_oil():
-    """The default bench at 20 C and 10 C (oil 3 and 8 times as viscous as at 40 C): the
+    """The default bench at 20 C and 10 C (oil 3 and 5.8 times as viscous as at 40 C): the
     drag takes the slip 0.07-0.24 below its start before the feed-forward fill reaches the
     plates; the contact the speeds give is within 15 ms of the true one."""
     from experiments.campaign import new_campaign
