@@ -19,7 +19,7 @@ the default bench with 60-tooth wheels, the transmission preset with encoders, e
 * engagement time, compliant shaft: within 25 ms in 95 % of the engagements, up to 120 ms
   (170 ms measured earlier) where the slip rings about 0.01 after lock-up: the true definition
   takes the last crossing of the raw slip, the measured one that of the 10 Hz slip;
-* max |jerk|, rigid driveline: 0.90-1.04 times the true one with encoders (within 11 %);
+* max |jerk|, rigid driveline: 0.93-1.05 times the true one with encoders (within 11 %);
   0.35-1.8 times it with 60-tooth wheels (median 0.7-1.0), whose first edges come tens of ms after
   the output starts to move, so the onset at contact is seen smeared;
 * max |jerk|, compliant shaft: the output sensor reads the clutch hub
