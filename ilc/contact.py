@@ -215,13 +215,22 @@ def _past_drag(t: np.ndarray, r: np.ndarray, k_drop: int, k_first: int) -> int:
     start = k_first + guard
     n_keep = max(int(round(0.01 / dt)), 1)
     ahead = np.convolve(r, np.ones(n_keep) / n_keep, mode="full")[n_keep - 1:]
-    for k in range(max(k_drop, start + guard + lag), r.size):
-        pre = r[max(k - lag - win, start):k - lag]
+    k0 = max(k_drop, start + guard + lag)
+    full = max(k0, start + lag + win)  # from here on every window is win samples long
+    for k in range(k0, min(full, r.size)):  # windows clipped at the first reading
+        pre = r[start:k - lag]
         drag = float(np.median(pre))
         noise = 1.4826 * float(np.median(np.abs(pre - drag)))
         if ahead[k] >= DRAG_RATE_RATIO * drag and ahead[k] - drag >= 4.0 * noise:
             return k
-    return -1
+    if full >= r.size:
+        return -1
+    pre = np.lib.stride_tricks.sliding_window_view(r, win)[full - lag - win:r.size - lag - win]
+    drag = np.median(pre, axis=1)
+    noise = 1.4826 * np.median(np.abs(pre - drag[:, None]), axis=1)
+    a = ahead[full:]
+    hit = np.flatnonzero((a >= DRAG_RATE_RATIO * drag) & (a - drag >= 4.0 * noise))
+    return int(full + hit[0]) if hit.size else -1
 
 
 def piston_stop_time(t_s: np.ndarray, pressure_bar: np.ndarray, current_a: np.ndarray, *,
