@@ -206,11 +206,19 @@ def test_p1_step_scaling_validates(value):
 def synthetic_speeds(t_contact, alpha_drag, alpha_peak, rise_s, seed, w_in=50.0, ts=1e-3,
                      duration=0.6):
     """Output speed: drag acceleration, then torque ramping up after contact; measured
-    by the bench's M/T encoder model (4096 counts, 4 ms, 1 MHz, line errors)."""
+    by the bench's M/T encoder model (:func:`encoder_readings`)."""
     t = np.arange(int(duration / ts)) * ts
     alpha = alpha_drag + np.clip((t - t_contact) / rise_s, 0, 1) * (alpha_peak - alpha_drag)
     alpha = np.where(t >= t_contact, alpha, alpha_drag * (1 + t / t_contact))
-    w_out = np.concatenate([[0.0], np.cumsum(alpha[:-1]) * ts])
+    return encoder_readings(t, alpha, w_in, seed)
+
+
+def encoder_readings(t, alpha_out, w_in, seed):
+    """(t, measured input speed, measured output speed) of an output accelerating at
+    ``alpha_out`` (rad/s^2) from rest and a constant input ``w_in``, read by the bench's
+    M/T encoder model (4096 counts, 4 ms, 1 MHz, line errors drawn from ``seed``)."""
+    ts = float(t[1] - t[0])
+    w_out = np.concatenate([[0.0], np.cumsum(alpha_out[:-1]) * ts])
     theta = np.concatenate([[0.0], np.cumsum(0.5 * (w_out[1:] + w_out[:-1])) * ts])
     rng = np.random.default_rng(seed)
     lines = rng.standard_normal(4096) * 0.05
@@ -276,25 +284,33 @@ def test_no_piston_stop_where_the_valve_drove_the_rise_or_the_rise_is_small():
     assert math.isnan(piston_stop_time(t, np.full_like(p, np.nan), cur, after_s=0.02))
 
 
-@pytest.mark.parametrize(("preset", "stop"), [("transmission", True), ("default", False)])
-def test_the_controller_takes_the_piston_stop_where_the_output_wheel_reads_zero(preset, stop):
-    """A fill pulse held into the plates: with tooth wheels (zero until two edges) the
-    contact is the piston's stop in the line pressure, within 2 ms of the true contact;
-    with encoders (which read the creeping hub) the speeds' estimate, unchanged."""
+def held_fill(temperature_c, inertia_kgm2, bench_config=None):
+    """A fill pulse held into the plates (8 bar for 0.4 s, 4 bar, a ramp to 12 bar) on a
+    fresh simulated bench, learnt from as the first engagement: (bench, controller,
+    engagement, the learn report, the speeds' contact of the conditioned record)."""
     from experiments.campaign import new_campaign
     from ilc.controller import Plan
     from ilc.speeds import condition_measurement
-    from plant import bench_preset
 
-    bench, state = new_campaign(iterations=1, temperature_c=40.0, inertia_kgm2=8.4, seed=1,
-                                bench_config=bench_preset(preset))
+    bench, state = new_campaign(iterations=1, temperature_c=temperature_c,
+                                inertia_kgm2=inertia_kgm2, seed=1, bench_config=bench_config)
     ctl = state.controller
     cmd = np.concatenate([np.full(40, 8.0), np.full(30, 4.0), np.linspace(4.0, 12.0, 60),
                           np.full(80, 12.0)])
     e = bench.engage(cmd, 0.01, kind="pressure")
     report = ctl.initialise(Plan(result=None, used=None, command=cmd), e.measurement)
     m = condition_measurement(e.measurement)
-    speeds = detect_contact(m.t, m.speed_in_rad_s, m.speed_out_rad_s)
+    return bench, ctl, e, report, detect_contact(m.t, m.speed_in_rad_s, m.speed_out_rad_s)
+
+
+@pytest.mark.parametrize(("preset", "stop"), [("transmission", True), ("default", False)])
+def test_the_controller_takes_the_piston_stop_where_the_output_wheel_reads_zero(preset, stop):
+    """A fill pulse held into the plates: with tooth wheels (zero until two edges) the
+    contact is the piston's stop in the line pressure, within 2 ms of the true contact;
+    with encoders (which read the creeping hub) the speeds' estimate, unchanged."""
+    from plant import bench_preset
+
+    _, _, e, report, speeds = held_fill(40.0, 8.4, bench_preset(preset))
     if stop:
         assert report.t_start_s == pytest.approx(e.truth.contact_time_s, abs=0.002)
         assert report.t_start_s != speeds
@@ -373,20 +389,12 @@ def cold_drag_speeds(t_contact, alpha_drag, alpha_peak, rise_s, seed, w_in=50.0,
                      duration=0.8):
     """Output speed in cold oil: the open clutch's drag accelerates the load from the start
     (``alpha_drag`` rad/s^2, doubling as the piston closes the gap), then the friction
-    torque ramps up from contact; measured by the bench's M/T encoder model."""
+    torque ramps up from contact; measured by the bench's M/T encoder model
+    (:func:`encoder_readings`)."""
     t = np.arange(int(duration / ts)) * ts
     drag = alpha_drag * (1.0 + np.minimum(t, t_contact) / t_contact)
     alpha = drag + np.clip((t - t_contact) / rise_s, 0.0, 1.0) * alpha_peak
-    w_out = np.concatenate([[0.0], np.cumsum(alpha[:-1]) * ts])
-    theta = np.concatenate([[0.0], np.cumsum(0.5 * (w_out[1:] + w_out[:-1])) * ts])
-    rng = np.random.default_rng(seed)
-    lines = rng.standard_normal(4096) * 0.05
-    dtheta = 2 * np.pi / 4096
-    th = np.concatenate([np.zeros(5), theta]) + rng.uniform(0, dtheta)
-    w_meas = kernel.encoder_mt(th, 5, ts, dtheta, 4, lines, 1e-6)
-    th_in = np.concatenate([w_in * (np.arange(-5, 0) * ts), w_in * t])
-    w_in_meas = kernel.encoder_mt(th_in, 5, ts, dtheta, 4, lines[::-1].copy(), 1e-6)
-    return t, w_in_meas, w_meas
+    return encoder_readings(t, alpha, w_in, seed)
 
 
 @pytest.mark.parametrize("seed", range(3))
@@ -447,20 +455,10 @@ def test_a_load_torque_to_overcome_does_not_delay_the_contact(load_torque_nm):
     before the load moves, and the speeds see the contact 32-75 ms late; the piston's stop
     in the line pressure, more than STOP_LEAD_S before it, is taken instead (within 3 ms
     of the true contact)."""
-    from experiments.campaign import new_campaign
-    from ilc.controller import STOP_LEAD_S, Plan
-    from ilc.speeds import condition_measurement
+    from ilc.controller import STOP_LEAD_S
     from plant import BenchConfig
 
-    bench, state = new_campaign(iterations=1, temperature_c=70.0, inertia_kgm2=28.6, seed=1,
-                                bench_config=BenchConfig(load_torque_nm=load_torque_nm))
-    ctl = state.controller
-    cmd = np.concatenate([np.full(40, 8.0), np.full(30, 4.0), np.linspace(4.0, 12.0, 60),
-                          np.full(80, 12.0)])
-    e = bench.engage(cmd, 0.01, kind="pressure")
-    report = ctl.initialise(Plan(result=None, used=None, command=cmd), e.measurement)
-    m = condition_measurement(e.measurement)
-    speeds = detect_contact(m.t, m.speed_in_rad_s, m.speed_out_rad_s)
+    _, _, e, report, speeds = held_fill(70.0, 28.6, BenchConfig(load_torque_nm=load_torque_nm))
     assert speeds - e.truth.contact_time_s > STOP_LEAD_S
     assert report.t_start_s == pytest.approx(e.truth.contact_time_s, abs=0.003)
 
@@ -485,16 +483,10 @@ def test_a_piston_stopped_short_of_the_plates_is_no_contact():
     """A pressure stop below the kiss point: the piston stopped short of the plates (or
     went back on its spring) and meets them only when the ramp has raised the pressure;
     the speeds' contact stands, not that stop."""
-    from experiments.campaign import new_campaign
     from ilc.controller import Plan
     from ilc.speeds import condition_measurement
 
-    bench, state = new_campaign(iterations=1, temperature_c=40.0, inertia_kgm2=8.4, seed=1)
-    ctl = state.controller
-    warm = np.concatenate([np.full(40, 8.0), np.full(30, 4.0), np.linspace(4.0, 12.0, 60),
-                           np.full(80, 12.0)])
-    e = bench.engage(warm, 0.01, kind="pressure")
-    ctl.initialise(Plan(result=None, used=None, command=warm), e.measurement)
+    bench, ctl, *_ = held_fill(40.0, 8.4)
     kiss = ctl.kiss_point_bar()
     assert 2.0 < kiss < 4.0
     # a fill that ends just short of the plates, a dip to zero (the spring pushes the
