@@ -84,6 +84,17 @@ class FeedforwardProfile:
             raise ValueError(f"the profile is shorter than one sample of {sample_time_s:g} s")
         return out
 
+    def steps_end_s(self) -> float:
+        """End of the profile's leading constant segments (fill pulse, hold and pressure
+        steps, before its first ramp), s: a first contact after it leaves the kiss point
+        unidentifiable from this engagement."""
+        end = 0.0
+        for a, b, d in self.segments:
+            if a != b:
+                break
+            end += d
+        return end
+
 
 @dataclass(frozen=True)
 class Estimation:

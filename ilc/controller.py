@@ -443,15 +443,27 @@ class LearningController:
         A slip model whose kiss point (input offset) lies outside the LP's pressure bounds
         has the clutch brake at zero pressure (or never): no command keeps its slip within
         the LP's rows. Measured on compliant tooth-wheel plants, where the ringing hub's
-        slip is explained by a tiny gain times a huge offset (kiss points of -88 bar).
+        slip is explained by a tiny gain times a huge offset (kiss points of -88 bar), and
+        in cold oil, where the feed-forward fill met the plates only after the profile's
+        pressure steps (10 C: at 0.76 s, -9.1 bar), which the message then names.
         """
         kiss, lp = self.kiss_point_bar(), self.config.lp
         if not math.isfinite(kiss) or lp.p_lb_bar <= kiss <= lp.p_ub_bar:
             return ""
-        return (f"; the slip model puts the kiss point at {kiss:.1f} bar, outside the "
-                f"pressure bounds [{lp.p_lb_bar:g}, {lp.p_ub_bar:g}] bar: it does not describe "
-                f"this clutch (the measured slip is not what a rigid driveline gives: check "
-                f"the speed sensors and the driveline)")
+        why = (f"; the slip model puts the kiss point at {kiss:.1f} bar, outside the "
+               f"pressure bounds [{lp.p_lb_bar:g}, {lp.p_ub_bar:g}] bar: it does not describe "
+               f"this clutch")
+        t_ff = 2.0 * self._earliest_contact_s  # the feed-forward engagement's contact
+        steps = self.config.feedforward.steps_end_s()
+        if math.isfinite(t_ff) and t_ff > steps:
+            return (f"{why}: the feed-forward engagement met the plates at {t_ff:.2f} s, "
+                    f"after the {steps:.2f} s of its fill and pressure steps that make the "
+                    f"kiss point identifiable; the clutch fills more slowly than the profile "
+                    f"assumes (cold oil, a longer stroke): a longer fill or hold in the "
+                    f"profile ([controller.feedforward] segments) lets the first engagement "
+                    f"meet the plates within them")
+        return (f"{why} (the measured slip is not what a rigid driveline gives: check the "
+                f"speed sensors and the driveline)")
 
     # -- learning -------------------------------------------------------------------------
     def band_factor(self) -> float:

@@ -247,3 +247,31 @@ def test_the_update_gate_restart_settings_are_checked():
     assert UpdateGate(restart_after=None).restart_after is None
     # a user's higher floor does not clash with the restart's default
     assert UpdateGate(min_fit_pct=60.0).restart_fit_pct == 50.0
+
+
+def test_an_lp_infeasible_after_a_slow_fill_names_the_feedforward_profile(caplog):
+    """10 C oil: the default feed-forward fill meets the plates only after the profile's
+    fill and pressure steps (about 0.76 s against their 0.75 s), the kiss point is not
+    identifiable from it and every LP is infeasible; the warning names the profile's
+    segments to lengthen, not the speed sensors."""
+    from experiments.campaign import new_campaign
+
+    bench, state = new_campaign(iterations=1, temperature_c=10.0, inertia_kgm2=8.4, seed=1)
+    ctl = state.controller
+    ff = ctl.feedforward_plan()
+    ctl.initialise(ff, bench.engage(ff.command, ctl.sample_time_s, kind="pressure").measurement)
+    with caplog.at_level(logging.WARNING, logger="ilc"):
+        plan = ctl.plan()
+    assert plan.fallback and plan.used is None
+    msg = [r.getMessage() for r in caplog.records if "repeating the feed-forward" in r.getMessage()]
+    assert msg and "[controller.feedforward] segments" in msg[-1], msg
+    assert "met the plates at 0.7" in msg[-1] and "speed sensors" not in msg[-1]
+
+
+def test_feedforward_steps_end():
+    from ilc.config import FeedforwardProfile
+
+    p = FeedforwardProfile(segments=((12.0, 12.0, 0.1), (3.6, 3.6, 0.15), (3.6, 9.0, 0.5),
+                                     (12.0, 12.0, 0.3)))
+    assert p.steps_end_s() == pytest.approx(0.25)
+    assert FeedforwardProfile(segments=((0.0, 1.0, 0.2),)).steps_end_s() == 0.0
