@@ -107,7 +107,7 @@ def detect_contact(t_s: np.ndarray, speed_in_rad_s: np.ndarray, speed_out_rad_s:
     if moving.size == 0 or not _drag_moved(t, s, r, w_out, speed_in_rad_s, int(moving[0]),
                                            k_drop, refine, window_s):
         return refine
-    k_drag = _past_drag(t, r, k_drop, int(moving[0]))
+    k_drag = _past_drag(t, r, k_drop, int(moving[0]), window_s)
     if k_drag > k_drop:
         later = _rise_start(t, r, k_drag, rise_fraction, window_s, search_s)
         if later - refine > DRAG_AGREE_S:
@@ -159,7 +159,6 @@ DRAG_WINDOW_S = 0.1
 DRAG_RATE_RATIO = 2.0
 """A slip fall rate this many times the drag-phase rate is a contact's (:func:`_past_drag`)."""
 
-
 DRAG_CONSISTENCY = 4.0
 """Largest ratio of the drag-phase output acceleration to the mean acceleration from rest to
 the output's first reading that :func:`_drag_moved` takes as one drag acting since the start
@@ -197,9 +196,11 @@ def _drag_moved(t: np.ndarray, s: np.ndarray, r: np.ndarray, w_out: np.ndarray,
     return bool(rate * speed_in <= DRAG_CONSISTENCY * from_rest)
 
 
-def _past_drag(t: np.ndarray, r: np.ndarray, k_drop: int, k_first: int) -> int:
-    """The first sample from ``k_drop`` on at which the slip fall rate ``r`` (1/s) rises
-    past what the oil drag gives, -1 where none does (see :func:`detect_contact`).
+def _past_drag(t: np.ndarray, r: np.ndarray, k_drop: int, k_first: int,
+               window_s: float) -> int:
+    """The first sample from ``k_drop`` on at which the slip fall rate ``r`` (1/s, fitted
+    over ``window_s``) rises past what the oil drag gives, -1 where none does (see
+    :func:`detect_contact`).
 
     The drag-phase rate at sample k is the median rate over the :data:`DRAG_WINDOW_S` that
     ends :data:`DRAG_LAG_S` before k (from the output's first reading ``k_first`` on); the
@@ -211,7 +212,7 @@ def _past_drag(t: np.ndarray, r: np.ndarray, k_drop: int, k_first: int) -> int:
     dt = float(t[1] - t[0])
     lag = max(int(round(DRAG_LAG_S / dt)), 1)
     win = max(int(round(DRAG_WINDOW_S / dt)), 3)
-    guard = max(int(round(0.02 / dt)), 3)  # the rate's own fit window at the first reading
+    guard = max(int(round(window_s / dt)), 3)  # the rate's fit window at the first reading
     start = k_first + guard
     n_keep = max(int(round(0.01 / dt)), 1)
     ahead = np.convolve(r, np.ones(n_keep) / n_keep, mode="full")[n_keep - 1:]

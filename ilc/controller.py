@@ -52,6 +52,10 @@ is a stop short of the plates, not a contact, bar (``_stopped_at_the_plates``)."
 STOP_SEARCH_PAST_S = 0.02
 """The piston's stop is searched up to this long after the speeds' contact, s."""
 
+EARLIEST_CONTACT_FRACTION = 0.5
+"""No later contact is plausible before this fraction of the feed-forward engagement's
+(whose fill pulse is the fastest the controller sends)."""
+
 
 @dataclass
 class Plan:
@@ -453,7 +457,7 @@ class LearningController:
         why = (f"; the slip model puts the kiss point at {kiss:.1f} bar, outside the "
                f"pressure bounds [{lp.p_lb_bar:g}, {lp.p_ub_bar:g}] bar: it does not describe "
                f"this clutch")
-        t_ff = 2.0 * self._earliest_contact_s  # the feed-forward engagement's contact
+        t_ff = self._earliest_contact_s / EARLIEST_CONTACT_FRACTION  # the feed-forward's
         steps = self.config.feedforward.steps_end_s()
         if math.isfinite(t_ff) and t_ff > steps:
             return (f"{why}: the feed-forward engagement met the plates at {t_ff:.2f} s, "
@@ -832,7 +836,7 @@ class LearningController:
                         "not used", t_start, earliest)
             return math.nan
         if plan.used is None and not math.isfinite(self._earliest_contact_s):
-            self._earliest_contact_s = 0.5 * t_start
+            self._earliest_contact_s = EARLIEST_CONTACT_FRACTION * t_start
         return t_start
 
     def initialise(self, plan: Plan, measurement: Measurement) -> LearnReport:
